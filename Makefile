@@ -1,0 +1,51 @@
+# One-command set-up and entry points. `make demo` runs the main job, `make test` the test suite.
+# Without a sourced ROS 2 Jazzy, the pinned ros-jazzy-* wheels are installed into .venv;
+# with ROS_DISTRO=jazzy sourced, .venv sees the system ROS instead (--system-site-packages).
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+ARGS ?=
+
+# Every DDS process we start stays on this machine, in a domain of its own per invocation.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c "import os,time; print(1 + (os.getpid() * 7919 + time.time_ns() // 1000000) % 100)")
+
+ifeq ($(ROS_DISTRO),jazzy)
+VENV_FLAGS := --system-site-packages
+ROS_REQS :=
+else
+VENV_FLAGS :=
+ROS_REQS := -r requirements-ros.txt
+endif
+
+.PHONY: venv test lint demo reproduce bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt requirements-ros.txt setup.py setup.cfg package.xml
+	@$(PYTHON) -c "import sys; sys.exit(0 if sys.version_info >= (3, 11) else 'Python 3.11 or newer is needed (set PYTHON=...)')"
+	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt $(ROS_REQS)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	@touch $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: $(STAMP)
+	$(PY) -m pytest $(ARGS)
+
+demo: $(STAMP)
+	$(PY) -m robust_adaptive_control.cli.demo $(ARGS)
+
+reproduce: $(STAMP)
+	$(PY) -m robust_adaptive_control.cli.reproduce $(ARGS)
+
+bench: $(STAMP)
+	$(PY) benchmarks/run_all.py $(ARGS)
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache

@@ -1,0 +1,1 @@
+"""Analysis layer of robust_adaptive_control."""

@@ -1,0 +1,1 @@
+"""Cli layer of robust_adaptive_control."""

@@ -1,0 +1,1 @@
+"""Control layer of robust_adaptive_control."""

@@ -1,0 +1,1 @@
+"""Dynamics layer of robust_adaptive_control."""

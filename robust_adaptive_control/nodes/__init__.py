@@ -1,0 +1,1 @@
+"""Nodes layer of robust_adaptive_control."""

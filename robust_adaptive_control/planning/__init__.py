@@ -1,0 +1,1 @@
+"""Planning layer of robust_adaptive_control."""

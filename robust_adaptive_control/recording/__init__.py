@@ -1,0 +1,1 @@
+"""Recording layer of robust_adaptive_control."""

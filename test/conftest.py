@@ -1,0 +1,95 @@
+"""
+Shared pytest fixtures: an isolated DDS domain per run, private rclpy contexts, spin helpers.
+
+Every process that starts DDS in this suite runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+and a ``ROS_DOMAIN_ID`` unique to this test run, so parallel runs never see each other.
+"""
+
+import os
+import time
+
+from hypothesis import HealthCheck
+from hypothesis import settings
+import pytest
+
+
+def _unique_domain_id() -> int:
+    """Pick a domain id in 1..100 from this process id and the clock (one per test run)."""
+    return 1 + (os.getpid() * 7919 + time.monotonic_ns() // 1_000_000) % 100
+
+
+# Set before any test module imports rclpy, so child processes inherit them too.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+if 'RAC_TEST_DOMAIN_ID' not in os.environ:
+    os.environ['RAC_TEST_DOMAIN_ID'] = str(_unique_domain_id())
+os.environ['ROS_DOMAIN_ID'] = os.environ['RAC_TEST_DOMAIN_ID']
+
+settings.register_profile(
+    'ci', max_examples=30, deadline=None, derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile('dev', max_examples=100, deadline=None)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
+
+
+@pytest.fixture
+def rclpy_context():
+    """Yield a private, initialised rclpy context; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def executor(rclpy_context):
+    """Yield a SingleThreadedExecutor on the private context; destroy its nodes afterwards."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    try:
+        yield ex
+    finally:
+        for node in list(ex.get_nodes()):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture
+def make_node(rclpy_context, executor):
+    """Build a node class with the test context, add it to the executor, and return it."""
+
+    def _make(cls, *args, **kwargs):
+        kwargs.setdefault('context', rclpy_context)
+        node = cls(*args, **kwargs)
+        executor.add_node(node)
+        return node
+
+    return _make
+
+
+def spin_until(executor, predicate, timeout_sec: float = 10.0, message: str = '') -> None:
+    """
+    Spin ``executor`` until ``predicate()`` is true or ``timeout_sec`` passes, then assert.
+
+    :param executor: an rclpy executor holding the nodes under test.
+    :param predicate: zero-argument callable, polled after each ``spin_once``.
+    :param timeout_sec: deadline on the monotonic clock (s).
+    :param message: explanation shown if the deadline passes.
+    """
+    deadline = time.monotonic() + timeout_sec
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout_sec} s: {message}')
+        executor.spin_once(timeout_sec=0.01)
+
+
+@pytest.fixture
+def spin():
+    """Return :func:`spin_until` so tests can use it without importing conftest."""
+    return spin_until

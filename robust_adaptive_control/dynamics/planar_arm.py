@@ -9,11 +9,11 @@ closed forms used on the 1 kHz hot paths.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import replace
 import math
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,7 +138,7 @@ def default_arm() -> PlanarArmParams:
     masses = (1.0, 0.8, 0.5)
     return PlanarArmParams(
         lengths=lengths, com=(0.25, 0.25, 0.25), masses=masses,
-        inertias=tuple(m * length ** 2 / 12.0 for m, length in zip(masses, lengths)),
+        inertias=tuple(m * length ** 2 / 12.0 for m, length in zip(masses, lengths, strict=True)),
         passive=(False, False, True))
 
 
@@ -239,7 +239,7 @@ def coriolis_vector(params: PlanarArmParams, q: Array, qd: Array) -> Array:
 
 
 def bias_forces(params: PlanarArmParams, q: Array, qd: Array) -> Array:
-    """h + G + viscous friction (N m), shape (n,); G = 0 in the horizontal plane."""
+    """Bias torques h + G + viscous friction (N m), shape (n,); G = 0 in the horizontal plane."""
     return coriolis_vector(params, q, qd) + np.asarray(params.friction) * np.asarray(qd)
 
 
@@ -290,7 +290,7 @@ def decoupling_matrix_schur(params: PlanarArmParams, q: Array) -> Array:
 
 
 def drift(params: PlanarArmParams, q: Array, qd: Array) -> Array:
-    """b = J' q' - J M^{-1} (h + G + F q') (m/s^2), shape (m,) (spec 1.3)."""
+    """Drift b = J' q' - J M^{-1} (h + G + F q') (m/s^2), shape (m,) (spec 1.3)."""
     acc = np.linalg.solve(mass_matrix(params, q), bias_forces(params, q, qd))
     return jdot_qdot(params, q, qd) - jacobian(params, q) @ acc
 
@@ -303,7 +303,7 @@ def kinetic_energy(params: PlanarArmParams, q: Array, qd: Array) -> float:
 
 def det_decoupling_closed_form(params: PlanarArmParams, q: Array) -> float:
     """
-    det D_a for the 3-link arm with joint 3 passive: l1 l2 (1 - kappa) sin q2 / det Mbar_a.
+    Closed-form det D_a of the 3-link arm, joint 3 passive: l1 l2 (1 - kappa) sin q2 / det Mbar_a.
 
     Spec 1.3 ("singular set of the task arm"); used to cross-check the general code.
     """

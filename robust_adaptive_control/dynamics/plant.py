@@ -1,5 +1,5 @@
 """
-Simulated plants stepped at a fixed rate: the one code path of the simulator node and headless runs.
+Simulated plants stepped at a fixed rate: one code path for the simulator node and headless runs.
 
 Protocol of CONTROL_SPEC.md section 3: the command is held over ``[t_k, t_k+1)``, the plant is
 integrated by RK4, time is ``t_k = k dt`` from the integer step count (never accumulated), and
@@ -10,11 +10,10 @@ has failed, receives no torque whatever is commanded.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import math
-from typing import Sequence
 
 import numpy as np
-
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics import space_joint
 from robust_adaptive_control.dynamics.arm3 import Arm3
@@ -65,7 +64,8 @@ class ArmPlant:
         self.dt = _check_dt(dt)
         n = params.n
         if disturbance is not None and disturbance.n != n:
-            raise ValueError(f'the disturbance has {disturbance.n} channels; the arm has {n} joints')
+            raise ValueError(
+                f'the disturbance has {disturbance.n} channels; the arm has {n} joints')
         self.disturbance = disturbance
         self._x0 = _finite(q0, 'initial positions', n) + _finite(
             qd0 if qd0 is not None else (0.0,) * n, 'initial velocities', n)
@@ -108,7 +108,7 @@ class ArmPlant:
             self.disturbance.reset()
 
     def fail_joint(self, joint: int) -> None:
-        """The actuator (and brake) of ``joint`` (0-based) fails: it swings freely from now on."""
+        """Fail the actuator (and brake) of ``joint`` (0-based): it swings freely from now on."""
         if joint not in self.actuated:
             raise ValueError(f'joint {joint + 1} has no actuator that could fail')
         self.failed.add(joint)
@@ -124,7 +124,7 @@ class ArmPlant:
                 f'the command has {len(command)} values; this arm has {len(self.actuated)} '
                 f'actuated joints')
         tau = [0.0] * self.n
-        for value, joint in zip(command, self.actuated):
+        for value, joint in zip(command, self.actuated, strict=True):
             if joint not in self.failed:
                 tau[joint] = float(value)
         return tuple(tau)
@@ -137,7 +137,7 @@ class ArmPlant:
         """
         tau = self.joint_torques(command)
         d = self.disturbance.at(self.t) if self.disturbance is not None else (0.0,) * self.n
-        total = tuple(a + b for a, b in zip(tau, d))
+        total = tuple(a + b for a, b in zip(tau, d, strict=True))
         if self._fast is not None:
             self.x = self._fast.rk4_step(self.x, total[0], total[1], total[2], self.dt)
         else:
@@ -160,7 +160,8 @@ class JointPlant:
     """
 
     def __init__(self, params: SpaceJointParams, th0: float = 0.0, w0: float = 0.0,
-                 dt: float = 1e-3, disturbance: PiecewiseConstantDisturbance | None = None) -> None:
+                 dt: float = 1e-3,
+                 disturbance: PiecewiseConstantDisturbance | None = None) -> None:
         self.params = params
         self.dt = _check_dt(dt)
         if disturbance is not None and disturbance.n != 1:

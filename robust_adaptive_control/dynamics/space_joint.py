@@ -51,7 +51,7 @@ class SpaceJointParams:
 
 
 def sgn(x: float) -> float:
-    """Sign with sgn(0) = 0."""
+    """Return the sign of x (0 at x = 0)."""
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
@@ -61,7 +61,7 @@ def friction(params: SpaceJointParams, w: float) -> float:
 
 
 def acceleration(params: SpaceJointParams, th: float, w: float, u: float, d: float = 0.0) -> float:
-    """th'' for angle th (rad), rate w (rad/s), torque u (N m), disturbance d (N m)."""
+    """Angular acceleration th'' (rad/s^2) at angle th, rate w, torque u and disturbance d."""
     return -params.alpha1 * w - params.alpha0 * th + params.beta * (u - friction(params, w) + d)
 
 
@@ -82,4 +82,5 @@ def rk4_step(params: SpaceJointParams, th: float, w: float, u: float, d: float,
 
 def ideal_gains(params: SpaceJointParams, a0: float, a1: float, b: float) -> tuple[float, ...]:
     """k* = (b / beta, (alpha0 - a0) / beta, (alpha1 - a1) / beta) of spec 2.2."""
-    return (b / params.beta, (params.alpha0 - a0) / params.beta, (params.alpha1 - a1) / params.beta)
+    beta = params.beta
+    return (b / beta, (params.alpha0 - a0) / beta, (params.alpha1 - a1) / beta)

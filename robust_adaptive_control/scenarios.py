@@ -1,0 +1,291 @@
+"""
+Headless closed-loop scenarios of CONTROL_SPEC.md section 3.1, as data, and their runner.
+
+Each :class:`Scenario` fixes the model, the law, the real and nominal data, the gains, the
+reference, the duration and the disturbance. :func:`run_scenario` closes the loop of
+:mod:`.dynamics.plant` (RK4, held command and disturbance) around a law from
+:func:`.control.registry.make_law` at the fixed step dt, in the order of spec 3 (sample the state
+at t_k, compute the command, update the estimates, step the plant), into preallocated arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from dataclasses import field
+from dataclasses import replace
+from math import pi
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from robust_adaptive_control.control.base import ControlLaw
+from robust_adaptive_control.control.base import Reference
+from robust_adaptive_control.control.cartesian import CartesianGains
+from robust_adaptive_control.control.mrac import MracGains
+from robust_adaptive_control.control.registry import make_law
+from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
+from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.dynamics.plant import ArmPlant
+from robust_adaptive_control.dynamics.plant import JointPlant
+from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
+from robust_adaptive_control.planning.circle import circle_reference
+from robust_adaptive_control.planning.circle import CircleParams
+from robust_adaptive_control.planning.kinematics import forward_kinematics_batch
+from robust_adaptive_control.planning.kinematics import initial_configuration
+from robust_adaptive_control.planning.sine import sine_reference
+from robust_adaptive_control.planning.sine import SineParams
+
+Array = NDArray[np.float64]
+
+ARM_DURATION = 5.0  # s, spec 4.1
+JOINT_DURATION = 150.0  # s, spec 4.2
+ARM_D_MAX = 0.1  # N m, spec 4.1 robustness runs
+JOINT_D_MAX = 0.2  # N m, spec 4.2 robustness runs
+INITIAL_OFFSET = (0.05, -0.05)  # m, initial tip error of spec 1.6
+MISMATCH_PATTERNS = ('alt', 'reverse', 'all_up', 'all_down', 'passive')
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """
+    One headless closed-loop run.
+
+    :param name: stable scenario name (spec 3.1).
+    :param model: ``'arm'`` or ``'joint'``.
+    :param law: ``'cartesian'``, ``'mrac'`` or ``'pd'`` (see :func:`.make_law`).
+    :param real: the plant's data (:class:`PlanarArmParams` or :class:`SpaceJointParams`).
+    :param nominal: the arm law's nominal data (None for the joint).
+    :param gains: the law's gains object, or None for its defaults.
+    :param reference: :class:`CircleParams` (arm) or :class:`SineParams` (joint).
+    :param duration: simulated time (s).
+    :param d_max: disturbance bound per joint (N m); 0 for none.
+    :param seed: disturbance seed.
+    :param dt: control and integration step (s).
+    :param q3_0: initial passive angle of the arm (rad), spec 1.6.
+    :param initial_offset: initial tip offset from p_d(0) (m), spec 1.6.
+    :param description: one line for listings.
+    """
+
+    name: str
+    model: str
+    law: str
+    real: PlanarArmParams | SpaceJointParams
+    nominal: PlanarArmParams | None
+    gains: Any
+    reference: CircleParams | SineParams
+    duration: float
+    d_max: float = 0.0
+    seed: int = 0
+    dt: float = 1e-3
+    q3_0: float = pi / 2.0
+    initial_offset: tuple[float, float] = INITIAL_OFFSET
+    description: str = ''
+
+
+@dataclass
+class RunLog:
+    """
+    Arrays recorded by :func:`run_scenario`, one row per control step k (t_k = k dt).
+
+    :param scenario: the scenario that was run (duration as run).
+    :param t: sample times (s), shape (N,).
+    :param q: joint angles (rad), shape (N, n).
+    :param qd: joint rates (rad/s), shape (N, n).
+    :param command: torques after saturation (N m), shape (N, n_commands).
+    :param applied: efforts the plant applied per joint (N m, disturbance excluded), (N, n).
+    :param signals: the law's signals by name, each shape (N,).
+    :param p: real tip position (m), shape (N, 2) (arm), None for the joint.
+    :param p_d: desired tip position (m), shape (N, 2) (arm), None for the joint.
+    :param active: indices of the actuated joints (command columns).
+    :param passive: indices of the passive joints.
+    :param estimates: the law's estimates after the last update (a State object or None).
+    """
+
+    scenario: Scenario
+    t: Array
+    q: Array
+    qd: Array
+    command: Array
+    applied: Array
+    signals: dict[str, Array]
+    p: Array | None
+    p_d: Array | None
+    active: tuple[int, ...]
+    passive: tuple[int, ...]
+    estimates: Any = field(default=None)
+
+    @property
+    def model(self) -> str:
+        """``'arm'`` or ``'joint'``."""
+        return self.scenario.model
+
+
+def _arm(name: str, description: str, law: str = 'cartesian', pattern: str = 'default',
+         gains: Any = None, d_max: float = 0.0, passive: tuple[bool, ...] | None = None
+         ) -> Scenario:
+    real = default_arm()
+    nominal = nominal_arm(pattern, real)
+    if passive is not None:
+        real, nominal = real.with_passive(passive), nominal.with_passive(passive)
+    return Scenario(name=name, model='arm', law=law, real=real, nominal=nominal, gains=gains,
+                    reference=CircleParams(), duration=ARM_DURATION, d_max=d_max,
+                    description=description)
+
+
+def _joint(name: str, description: str, law: str = 'mrac', gains: Any = None,
+           scale: tuple[float, float] = (1.0, 1.0), d_max: float = 0.0,
+           reference: SineParams | None = None) -> Scenario:
+    real = SpaceJointParams().scaled(*scale)
+    return Scenario(name=name, model='joint', law=law, real=real, nominal=None, gains=gains,
+                    reference=SineParams() if reference is None else reference,
+                    duration=JOINT_DURATION, d_max=d_max, description=description)
+
+
+def _arm_scenarios() -> list[Scenario]:
+    out = [
+        _arm('arm_default', 'Cartesian law, nominal data of spec 4.1, no disturbance'),
+        _arm('arm_robust_off', 'ablation: robust term off (dv = 0, theta_hat frozen)',
+             gains=CartesianGains(robust=False)),
+        _arm('arm_disturbance', f'disturbance d_max = {ARM_D_MAX} N m on all joints',
+             d_max=ARM_D_MAX),
+    ]
+    for pattern in MISMATCH_PATTERNS:
+        out.append(_arm(f'arm_mismatch_{pattern}', f'nominal model pattern {pattern!r}',
+                        pattern=pattern))
+        out.append(_arm(f'arm_mismatch_{pattern}_dist',
+                        f'nominal model pattern {pattern!r} and d_max = {ARM_D_MAX} N m',
+                        pattern=pattern, d_max=ARM_D_MAX))
+    out.append(_arm('arm_pd', 'baseline: Cartesian PD through the nominal D_a', law='pd'))
+    out.append(_arm('arm_fully_actuated',
+                    'all three joints active: pseudo-inverse plus null-space damping/posture',
+                    passive=(False, False, False)))
+    return out
+
+
+def _joint_scenarios() -> list[Scenario]:
+    up, down = (1.3, 0.7), (0.7, 1.3)
+    return [
+        _joint('mrac_default', 'robust MRAC, data of spec 4.2'),
+        _joint('mrac_adaptation_off', 'ablation: gains held at k(0) = 0 (u = v)',
+               gains=MracGains(adaptation=False)),
+        _joint('mrac_robust_off', 'ablation: robust term off (v = 0)',
+               gains=MracGains(robust=False)),
+        _joint('mrac_sgn', 'ablation: sgn instead of sat (Phi = 0)', gains=MracGains(phi=0.0)),
+        _joint('mrac_slow_reference', 'r = sin(0.05 t) instead of sin(0.05 pi t)',
+               reference=SineParams(1.0, 0.05)),
+        _joint('mrac_mismatch_up', 'plant alpha0, alpha1, f_v, f_c x1.3 and beta x0.7',
+               scale=up),
+        _joint('mrac_mismatch_down', 'plant alpha0, alpha1, f_v, f_c x0.7 and beta x1.3',
+               scale=down),
+        _joint('mrac_disturbance', f'input disturbance d_max = {JOINT_D_MAX} N m',
+               d_max=JOINT_D_MAX),
+        _joint('mrac_mismatch_up_dist', f'pattern "up" and d_max = {JOINT_D_MAX} N m',
+               scale=up, d_max=JOINT_D_MAX),
+        _joint('mrac_pd', 'baseline: PD on the error to the reference model', law='pd'),
+    ]
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in _arm_scenarios() + _joint_scenarios()}
+
+
+def scenario_names() -> tuple[str, ...]:
+    """All scenario names, arm first, in a stable order."""
+    return tuple(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """Return the scenario called ``name`` or raise ValueError listing the valid names."""
+    if name not in SCENARIOS:
+        raise ValueError(f'unknown scenario {name!r}; choose one of {list(SCENARIOS)}')
+    return SCENARIOS[name]
+
+
+def build_reference(scenario: Scenario) -> Reference:
+    """Build the reference callable of the scenario: circle (arm) or sine command (joint)."""
+    params = scenario.reference
+    if isinstance(params, CircleParams):
+        return lambda t: circle_reference(params, t)
+    return lambda t: sine_reference(params, t)
+
+
+def initial_state(scenario: Scenario) -> tuple[float, ...]:
+    """Return the initial joint angles (rad): IK of spec 1.6 (arm), 0 (joint)."""
+    if scenario.model == 'joint':
+        return (0.0,)
+    (px, py), _, _ = circle_reference(scenario.reference, 0.0)
+    dx, dy = scenario.initial_offset
+    return initial_configuration(scenario.real, (px + dx, py + dy), q3=scenario.q3_0, elbow=1)
+
+
+def build_law(scenario: Scenario) -> ControlLaw:
+    """Build the scenario's control law through :func:`.make_law`."""
+    config: dict[str, Any] = {'dt': scenario.dt}
+    if scenario.gains is not None:
+        config['gains'] = scenario.gains
+    if scenario.model == 'arm':
+        config.update(nominal=scenario.nominal, real_params=scenario.real)
+    return make_law(scenario.law, scenario.model, **config)
+
+
+def build_plant(scenario: Scenario) -> ArmPlant | JointPlant:
+    """Build the scenario's plant at its initial state (at rest), with its disturbance."""
+    if scenario.model == 'arm':
+        n = scenario.real.n
+        dist = (PiecewiseConstantDisturbance(n, scenario.d_max, scenario.seed)
+                if scenario.d_max > 0.0 else None)
+        return ArmPlant(scenario.real, initial_state(scenario), dt=scenario.dt, disturbance=dist)
+    dist = (PiecewiseConstantDisturbance(1, scenario.d_max, scenario.seed)
+            if scenario.d_max > 0.0 else None)
+    return JointPlant(scenario.real, dt=scenario.dt, disturbance=dist)
+
+
+def run_scenario(scenario_or_name: Scenario | str, duration: float | None = None) -> RunLog:
+    """
+    Run one scenario headless and return its log.
+
+    :param scenario_or_name: a :class:`Scenario` or a name from :func:`scenario_names`.
+    :param duration: simulated time (s); the scenario's own duration if None.
+    :return: the :class:`RunLog`, N = round(duration / dt) steps (t = 0 .. (N - 1) dt).
+    """
+    scenario = (get_scenario(scenario_or_name) if isinstance(scenario_or_name, str)
+                else scenario_or_name)
+    if duration is not None:
+        if not duration > 0.0:
+            raise ValueError(f'duration must be positive (got {duration} s)')
+        scenario = replace(scenario, duration=float(duration))
+    law, plant, reference = build_law(scenario), build_plant(scenario), build_reference(scenario)
+    steps = max(1, round(scenario.duration / scenario.dt))
+    n, names = plant.n, law.signal_names
+    x = np.empty((steps, 2 * n))
+    command = np.empty((steps, law.n_commands))
+    applied = np.empty((steps, n))
+    values = np.empty((steps, len(names)))
+    law_step, plant_step = law.step, plant.step
+    for k in range(steps):
+        state = plant.x
+        result = law_step(plant.t, state[:n], state[n:], reference)
+        x[k] = state
+        command[k] = result.command
+        values[k] = result.values
+        applied[k] = plant_step(result.command)
+    signals = {name: values[:, i].copy() for i, name in enumerate(names)}
+    return _log(scenario, law, plant, x, command, applied, signals)
+
+
+def _log(scenario: Scenario, law: ControlLaw, plant: ArmPlant | JointPlant, x: Array,
+         command: Array, applied: Array, signals: dict[str, Array]) -> RunLog:
+    n = plant.n
+    t = np.arange(x.shape[0]) * scenario.dt
+    q = x[:, :n]
+    if scenario.model == 'arm':
+        p = forward_kinematics_batch(scenario.real, q)
+        p_d = np.column_stack([signals['p_d_x'], signals['p_d_y']])
+        active, passive = scenario.real.active, scenario.real.passive_indices
+    else:
+        p = p_d = None
+        active, passive = (0,), ()
+    return RunLog(scenario=scenario, t=t, q=q.copy(), qd=x[:, n:].copy(), command=command,
+                  applied=applied, signals=signals, p=p, p_d=p_d, active=active,
+                  passive=passive, estimates=getattr(law, 'estimates', None))

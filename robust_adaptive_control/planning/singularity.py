@@ -57,7 +57,7 @@ MAX_LOOP_POINTS = 200_000
 # measured 0.11 s per default map against 0.28 s unchunked (benchmarks/bench_singularity.py).
 _CHUNK_ROWS = 24
 _MEMORY_CACHE_SIZE = 4
-_CACHE_FORMAT = 1
+_CACHE_FORMAT = 2
 # What reading a truncated, corrupt or foreign npz file can raise: all mean 'recompute'.
 _BROKEN_FILE = (OSError, ValueError, KeyError, IndexError, EOFError, zipfile.BadZipFile)
 

@@ -1,0 +1,919 @@
+"""
+Bag to run-log arrays: one recorded run as the arrays of a headless run, without ROS.
+
+A bag recorded from the nodes (topics of the team interface contract) is read through
+:mod:`robust_adaptive_control.recording.bag_reader` and turned into one row per control step
+(distinct ``joint_states`` stamp, first message with that stamp), with the fields that
+:func:`robust_adaptive_control.analysis.metrics.metrics` reads from a
+:class:`~robust_adaptive_control.scenarios.RunLog` (``model``, ``t``, ``q``, ``qd``, ``command``,
+``signals``, ``active``, ``passive``), so a bag and a headless run go through the same metric
+code. :func:`bag_metrics` adds what only a bag has: the loop statistics of
+:mod:`.loop_stats`.
+
+Alignment rules (per step k, stamp t_k):
+
+- ``command``: the ``effort_commands`` message paired with the step by log-time order (the
+  newest state received before it); a step without one holds the previous command, as the
+  simulator does (zeros before the first).
+- ``signals``: the ``controller/state`` values (``name`` = signal, ``position`` = value) of the
+  message stamped t_k; NaN where none was recorded.
+- reference: the ``reference`` windows merged in log order into a
+  :class:`~robust_adaptive_control.planning.reference_stream.ReferenceBuffer` and interpolated
+  at t_k (NaN outside its span).
+- tracking error: the recorded ``e_x, e_y`` (arm) or ``e`` (joint) where present, else
+  computed: ``p - p_d`` with the forward kinematics of the arm data and the reference; for the
+  joint ``th - thm`` with the reference model of spec 2.1 driven by the recorded r(t).
+- ``det_dadat``, ``det_dadat_nominal``, ``mismatch``: computed from the recorded q with the
+  given arm data (real, default spec 4.1) and nominal data (default pattern of spec 4.1).
+
+Messages come raw from :func:`~robust_adaptive_control.recording.bag_reader.iter_raw` and are
+parsed by :class:`CdrReader` (fixed layouts of the five topic types; several times faster than
+schema-driven decoding at one message per control step).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from collections.abc import Iterable
+from collections.abc import Mapping
+from collections.abc import Sequence
+from dataclasses import dataclass
+from dataclasses import field
+import math
+import os
+from pathlib import Path
+import struct
+from typing import Any
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+from robust_adaptive_control.analysis import metrics
+from robust_adaptive_control.analysis.loop_stats import command_steps
+from robust_adaptive_control.analysis.loop_stats import loop_stats
+from robust_adaptive_control.analysis.loop_stats import LoopStats
+from robust_adaptive_control.analysis.loop_stats import NS
+from robust_adaptive_control.control.mrac import MracGains
+from robust_adaptive_control.control.reference_model import ReferenceModel
+from robust_adaptive_control.dynamics import planar_arm
+from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.planning.kinematics import forward_kinematics_batch
+from robust_adaptive_control.planning.reference_stream import ReferenceBuffer
+from robust_adaptive_control.planning.reference_stream import Window
+from robust_adaptive_control.planning.singularity import decoupling_matrix_3link
+from robust_adaptive_control.planning.singularity import gram_det_batch
+from robust_adaptive_control.recording.bag_reader import iter_raw
+from robust_adaptive_control.recording.bag_reader import read_index
+from robust_adaptive_control.recording.errors import BagError
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+ROLES = {
+    'joint_states': ('joint_states', 'sensor_msgs/msg/JointState'),
+    'effort_commands': ('effort_commands', 'std_msgs/msg/Float64MultiArray'),
+    'controller_state': ('controller/state', 'sensor_msgs/msg/JointState'),
+    'reference': ('reference', 'trajectory_msgs/msg/JointTrajectory'),
+    'end_effector': ('end_effector', 'geometry_msgs/msg/PointStamped'),
+}
+"""Topic role -> (name relative to the run's namespace, expected message type)."""
+MODELS = ('arm', 'joint')
+DEFAULT_AFTER = {'arm': (2.0,), 'joint': (20.0, 100.0)}
+"""Default start times (s) of the tracking-error windows (spec 3 / 3.1)."""
+REAL_SOURCE = 'default real data (spec 4.1)'
+THETA_NAMES = tuple(f'theta_hat_{i}' for i in range(5))
+GAIN_NAMES = ('k0', 'k1', 'k2')
+
+
+# ---------------------------------------------------------------- topics
+
+
+def topic_map(topics: Iterable[str], namespace: str | None = None) -> dict[str, str | None]:
+    """
+    Find the run's topics: ``<namespace>/joint_states`` and its siblings.
+
+    :param topics: the bag's topic names (fully qualified).
+    :param namespace: the nodes' namespace (``''`` or ``/`` for none); None detects it from the
+        one topic ending in ``joint_states``.
+    :return: role (a key of :data:`ROLES`) -> topic name, None where the bag lacks it.
+    :raises BagError: no (or no unique) ``joint_states`` topic.
+    """
+    available = sorted(set(topics))
+    if namespace is None:
+        found = [t for t in available if t == '/joint_states' or t.endswith('/joint_states')]
+        if len(found) != 1:
+            listing = ', '.join(available) or 'none'
+            if not found:
+                raise BagError(f'no joint_states topic in the bag (topics: {listing})')
+            raise BagError(f'several joint_states topics ({", ".join(found)}): choose one '
+                           'with --namespace')
+        prefix = found[0][:-len('/joint_states')]
+    else:
+        prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    out = {role: f'{prefix}/{rel}' for role, (rel, _) in ROLES.items()}
+    out = {role: name if name in available else None for role, name in out.items()}
+    if out['joint_states'] is None:
+        raise BagError(f'no {prefix}/joint_states topic in the bag (topics: '
+                       f'{", ".join(available) or "none"})')
+    return out
+
+
+def _check_types(roles: Mapping[str, str | None], types: Mapping[str, str]) -> None:
+    for role, topic in roles.items():
+        expected = ROLES[role][1]
+        if topic is not None and types[topic] != expected:
+            raise BagError(f'topic {topic} has type {types[topic]}; expected {expected}')
+
+
+# ---------------------------------------------------------------- CDR of the run's types
+
+
+class CdrReader:
+    """
+    Minimal reader of plain CDR (XCDR1, either byte order) for the run's five message types.
+
+    ``mcap_ros2`` decodes any type from its schema but costs tens of microseconds per message
+    (milliseconds per reference window); ``joint_states``, ``controller/state`` and
+    ``effort_commands`` carry one message per control step (150 000 each in a 150 s joint run),
+    so the fixed layouts of the types in :data:`ROLES` are read here with
+    :func:`struct.unpack_from` (the topic types are checked first). Alignment follows
+    ``mcap_ros2``: each primitive is aligned to its size relative to the end of the 4-byte
+    encapsulation header; an empty sequence has no padding.
+
+    :param data: the serialized message, encapsulation header included.
+    :raises BagError: not plain CDR.
+    """
+
+    __slots__ = ('data', 'offset', 'order')
+
+    def __init__(self, data: bytes) -> None:
+        if len(data) < 4 or data[0] != 0 or data[1] not in _CDR_ORDER:
+            raise BagError(f'a message is not plain CDR (encapsulation {bytes(data[:4])!r})')
+        self.data = data
+        self.order = _CDR_ORDER[data[1]]
+        self.offset = 4
+
+    def _align(self, size: int) -> None:
+        self.offset += -(self.offset - 4) % size
+
+    def uint32(self) -> int:
+        """Read an unsigned 32-bit integer."""
+        self._align(4)
+        value = struct.unpack_from(self.order + 'I', self.data, self.offset)[0]
+        self.offset += 4
+        return value
+
+    def int32(self) -> int:
+        """Read a signed 32-bit integer."""
+        self._align(4)
+        value = struct.unpack_from(self.order + 'i', self.data, self.offset)[0]
+        self.offset += 4
+        return value
+
+    def string(self) -> str:
+        """Read a string (uint32 length including the terminating NUL, then the bytes)."""
+        length = self.uint32()
+        end = self.offset + length
+        if end > len(self.data):
+            raise struct.error('string runs past the end of the message')
+        text = bytes(self.data[self.offset:max(self.offset, end - 1)]).decode('utf-8')
+        self.offset = end
+        return text
+
+    def strings(self) -> tuple[str, ...]:
+        """Read a sequence of strings."""
+        return tuple(self.string() for _ in range(self.uint32()))
+
+    def float64s(self) -> tuple[float, ...]:
+        """Read a sequence of float64."""
+        count = self.uint32()
+        if count == 0:
+            return ()
+        self._align(8)
+        values = struct.unpack_from(f'{self.order}{count}d', self.data, self.offset)
+        self.offset += 8 * count
+        return values
+
+    def float64(self) -> float:
+        """Read a float64."""
+        self._align(8)
+        value = struct.unpack_from(self.order + 'd', self.data, self.offset)[0]
+        self.offset += 8
+        return value
+
+    def stamp_ns(self) -> int:
+        """Read a ``builtin_interfaces/Time`` (or ``Duration``) as integer nanoseconds."""
+        sec = self.int32()
+        return sec * NS + self.uint32()
+
+
+_CDR_ORDER = {0x00: '>', 0x01: '<'}  # CDR_BE, CDR_LE
+
+
+class JointStateParser:
+    """
+    Read serialized ``sensor_msgs/msg/JointState`` messages of one topic.
+
+    The names of consecutive messages rarely change, so the bytes of the last name block are
+    kept: when the next message repeats them, the names are not decoded again.
+    """
+
+    def __init__(self) -> None:
+        self._block = b''
+        self._names: tuple[str, ...] = ()
+
+    def __call__(self, data: bytes) -> tuple[int, tuple[str, ...], tuple[float, ...],
+                                             tuple[float, ...], tuple[float, ...]]:
+        """
+        Read one message.
+
+        :param data: CDR bytes.
+        :return: ``(stamp_ns, name, position, velocity, effort)``.
+        :raises struct.error: the data end early.
+        """
+        cdr = CdrReader(data)
+        stamp = cdr.stamp_ns()
+        cdr.string()  # header.frame_id
+        start = cdr.offset
+        block = self._block
+        if block and data[start:start + len(block)] == block:
+            cdr.offset = start + len(block)
+        else:
+            self._names = cdr.strings()
+            self._block = bytes(data[start:cdr.offset])
+        return stamp, self._names, cdr.float64s(), cdr.float64s(), cdr.float64s()
+
+
+def parse_float64_array(data: bytes) -> tuple[float, ...]:
+    """
+    Read the ``data`` of a serialized ``std_msgs/msg/Float64MultiArray`` (layout skipped).
+
+    :param data: CDR bytes.
+    :return: the values.
+    :raises struct.error: the data end early.
+    """
+    cdr = CdrReader(data)
+    for _ in range(cdr.uint32()):  # layout.dim[]: label, size, stride
+        cdr.string()
+        cdr.uint32()
+        cdr.uint32()
+    cdr.uint32()  # layout.data_offset
+    return cdr.float64s()
+
+
+def parse_joint_trajectory(data: bytes) -> tuple[tuple[str, ...], Window]:
+    """
+    Read a serialized ``trajectory_msgs/msg/JointTrajectory`` (a ``reference`` window).
+
+    :param data: CDR bytes.
+    :return: ``(joint_names, window)``, times in s (header stamp + time_from_start, summed
+        in whole nanoseconds); the points' effort is skipped.
+    :raises struct.error: the data end early.
+    """
+    cdr = CdrReader(data)
+    start = cdr.stamp_ns()
+    cdr.string()  # header.frame_id
+    names = cdr.strings()
+    window = Window([], [], [], [])
+    for _ in range(cdr.uint32()):
+        window.positions.append(cdr.float64s())
+        window.velocities.append(cdr.float64s())
+        window.accelerations.append(cdr.float64s())
+        cdr.float64s()  # effort
+        window.times.append((start + cdr.stamp_ns()) / NS)
+    return names, window
+
+
+def parse_point_stamped(data: bytes) -> tuple[int, float, float]:
+    """
+    Read a serialized ``geometry_msgs/msg/PointStamped``.
+
+    :param data: CDR bytes.
+    :return: ``(stamp_ns, x, y)`` (ns, m, m).
+    :raises struct.error: the data end early.
+    """
+    cdr = CdrReader(data)
+    stamp = cdr.stamp_ns()
+    cdr.string()  # header.frame_id
+    return stamp, cdr.float64(), cdr.float64()
+
+
+# ---------------------------------------------------------------- collecting messages
+
+
+@dataclass
+class _Stream:
+    """Messages of one topic as plain lists, in log-time order."""
+
+    log_ns: list[int] = field(default_factory=list)
+    stamp_ns: list[int] = field(default_factory=list)
+    rows: list[Any] = field(default_factory=list)
+
+
+@dataclass
+class _Collected:
+    states: _Stream = field(default_factory=_Stream)
+    names: tuple[str, ...] | None = None
+    commands: _Stream = field(default_factory=_Stream)
+    signals: dict[tuple[str, ...], _Stream] = field(default_factory=dict)
+    buffer: ReferenceBuffer | None = None
+    reference_names: tuple[str, ...] = ()
+    end_effector: _Stream = field(default_factory=_Stream)
+    parse_states: JointStateParser = field(default_factory=JointStateParser)
+    parse_signals: JointStateParser = field(default_factory=JointStateParser)
+
+
+def _on_state(out: _Collected, log_ns: int, data: bytes) -> None:
+    stamp, names, position, velocity, effort = out.parse_states(data)
+    if out.names is None:
+        out.names = names
+    elif names != out.names:
+        raise BagError(f'joint_states names change from {list(out.names)} to {list(names)}')
+    row = (position, velocity, effort)
+    if any(len(values) != len(names) for values in row):
+        raise BagError(f'a joint_states message has {[len(v) for v in row]} position, velocity '
+                       f'and effort values for {len(names)} joints')
+    out.states.log_ns.append(log_ns)
+    out.states.stamp_ns.append(stamp)
+    out.states.rows.append(row)
+
+
+def _on_command(out: _Collected, log_ns: int, data: bytes) -> None:
+    out.commands.log_ns.append(log_ns)
+    out.commands.rows.append(parse_float64_array(data))
+
+
+def _on_signals(out: _Collected, log_ns: int, data: bytes) -> None:
+    stamp, names, values, _, _ = out.parse_signals(data)
+    if len(values) != len(names):
+        raise BagError(f'a controller/state message has {len(values)} values for '
+                       f'{len(names)} names')
+    stream = out.signals.setdefault(names, _Stream())
+    stream.log_ns.append(log_ns)
+    stream.stamp_ns.append(stamp)
+    stream.rows.append(values)
+
+
+def _on_reference(out: _Collected, log_ns: int, data: bytes) -> None:
+    names, window = parse_joint_trajectory(data)
+    if out.buffer is None:
+        if not names:
+            raise BagError('a reference message has no joint_names')
+        out.buffer, out.reference_names = ReferenceBuffer(len(names)), names
+    elif names != out.reference_names:
+        raise BagError(f'reference joint_names change from {list(out.reference_names)} to '
+                       f'{list(names)}')
+    try:
+        out.buffer.merge(window)
+    except ValueError as err:
+        raise BagError(f'a reference message is malformed: {err}') from err
+
+
+def _on_end_effector(out: _Collected, log_ns: int, data: bytes) -> None:
+    stamp, x, y = parse_point_stamped(data)
+    out.end_effector.log_ns.append(log_ns)
+    out.end_effector.stamp_ns.append(stamp)
+    out.end_effector.rows.append((x, y))
+
+
+_HANDLERS = {'joint_states': _on_state, 'effort_commands': _on_command,
+             'controller_state': _on_signals, 'reference': _on_reference,
+             'end_effector': _on_end_effector}
+
+
+def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collected:
+    """Read and parse the messages of the run's topics, in log-time order."""
+    out = _Collected()
+    by_topic = {topic: _HANDLERS[role] for role, topic in roles.items() if topic is not None}
+    try:
+        for item in iter_raw(bag, list(by_topic)):
+            by_topic[item.topic](out, item.log_time_ns, item.data)
+    except (struct.error, UnicodeDecodeError) as err:
+        raise BagError(f'a message is malformed ({err})') from err
+    return out
+
+
+# ---------------------------------------------------------------- alignment
+
+
+def first_per_stamp(row_stamps: IntArray, stamps: IntArray, values: Array) -> Array:
+    """
+    For each row stamp, the first value (in the given order) carrying that stamp.
+
+    :param row_stamps: stamps of the rows (ns), sorted, shape (N,).
+    :param stamps: stamp of each value (ns), shape (M,).
+    :param values: the values in arrival order, shape (M, ...).
+    :return: shape (N, ...); NaN where no value has the row's stamp.
+    """
+    values = np.asarray(values, dtype=float)
+    out = np.full((row_stamps.size, *values.shape[1:]), math.nan)
+    if stamps.size == 0 or row_stamps.size == 0:
+        return out
+    unique, first = np.unique(stamps, return_index=True)
+    where = np.clip(np.searchsorted(unique, row_stamps), 0, unique.size - 1)
+    hit = unique[where] == row_stamps
+    out[hit] = values[first[where[hit]]]
+    return out
+
+
+def hold_last(values: Array) -> Array:
+    """
+    Fill rows with a NaN by the last complete row before them (zeros before the first).
+
+    :param values: shape (N, r).
+    :return: a new array, shape (N, r).
+    """
+    known = np.all(np.isfinite(values), axis=1)
+    last = np.maximum.accumulate(np.where(known, np.arange(known.size), -1))
+    return np.where((last >= 0)[:, None], values[np.maximum(last, 0)], 0.0)
+
+
+def reference_at(buffer: ReferenceBuffer | None, t: Array, dimension: int) -> tuple[Array, ...]:
+    """
+    Evaluate the merged reference at each time: positions, velocities and accelerations.
+
+    :param buffer: merged windows, or None when no reference was recorded.
+    :param t: times (s), shape (N,).
+    :param dimension: components of the reference (2 for the tip, 1 for r).
+    :return: three arrays of shape (N, dimension); NaN outside the buffered span.
+    """
+    out = tuple(np.full((t.size, dimension), math.nan) for _ in range(3))
+    if buffer is None:
+        return out
+    for i, ti in enumerate(t):
+        if buffer.covers(ti, ti):
+            out[0][i], out[1][i], out[2][i] = buffer.evaluate(float(ti))
+    return out
+
+
+def reference_model_output(buffer: ReferenceBuffer | None, t: Array, dt: float,
+                           gains: MracGains) -> tuple[Array, Array]:
+    """
+    Output of the MRAC reference model (spec 2.1) driven by the recorded r(t), at the rows.
+
+    :param buffer: merged ``reference`` windows of r (rad), or None.
+    :param t: row times (s), shape (N,), increasing.
+    :param dt: control period (s): the model's RK4 step.
+    :param gains: the model's a0, a1, b.
+    :return: ``(thm, thm')`` (rad, rad/s), shape (N,) each; NaN from the first row whose next
+        step the reference does not cover.
+    """
+    thm, thmd = np.full(t.size, math.nan), np.full(t.size, math.nan)
+    if buffer is None:
+        return thm, thmd
+    model = ReferenceModel(gains.a0, gains.a1, gains.b, dt)
+    command = buffer.evaluate_scalar
+    for i, ti in enumerate(t):
+        ti = float(ti)
+        if not buffer.covers(ti, ti + dt):
+            break
+        thm[i], thmd[i] = model.sample(ti, command)
+        model.advance(ti, command(ti)[0], command)
+    return thm, thmd
+
+
+# ---------------------------------------------------------------- arm model signals
+
+
+def decoupling_batch(params: PlanarArmParams, q: Array) -> Array:
+    """
+    ``D_a(q)`` for many configurations (closed form for 3 links, else the general model).
+
+    :param params: arm data.
+    :param q: joint angles (rad), shape (N, n).
+    :return: shape (N, 2, r).
+    """
+    if params.n == 3:
+        return decoupling_matrix_3link(params, q)
+    return np.stack([planar_arm.decoupling_matrix(params, qi) for qi in q])
+
+
+def mismatch_batch(real: PlanarArmParams, nominal: PlanarArmParams, q: Array) -> Array:
+    """
+    ``||D_a Dhat_a^+ - I||`` (induced 2-norm) along a run, spec 3.1 ``mismatch_max``.
+
+    :param real: the plant's arm data.
+    :param nominal: the controller's nominal data.
+    :param q: joint angles (rad), shape (N, n).
+    :return: shape (N,).
+    """
+    d_real = decoupling_batch(real, q)
+    d_hat_pinv = np.linalg.pinv(decoupling_batch(nominal, q))
+    return np.linalg.norm(d_real @ d_hat_pinv - np.eye(d_real.shape[1]), ord=2, axis=(1, 2))
+
+
+# ---------------------------------------------------------------- the log
+
+
+@dataclass(frozen=True, eq=False)
+class MetricLog:
+    """The :class:`~robust_adaptive_control.scenarios.RunLog` fields that the metrics read."""
+
+    model: str
+    t: Array
+    q: Array
+    qd: Array
+    command: Array
+    signals: dict[str, Array]
+    active: tuple[int, ...]
+    passive: tuple[int, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class BagLog:
+    """
+    One recorded run, one row per control step (see the module docstring for the rules).
+
+    :param path: the bag (folder or file) as given.
+    :param name: the bag's name (folder name, or file name without ``.mcap``).
+    :param model: ``'arm'`` or ``'joint'``.
+    :param joint_names: the ``joint_states`` names.
+    :param topics: role -> topic (None where absent), see :data:`ROLES`.
+    :param counts: messages recorded per topic (all topics of the bag).
+    :param t: step times t_k (s), shape (N,).
+    :param stamp_ns: step stamps (ns), shape (N,).
+    :param q: joint angles (rad), shape (N, n).
+    :param qd: joint rates (rad/s), shape (N, n).
+    :param effort: torques applied over the step that ended at t_k (N m), shape (N, n).
+    :param command: commanded torques of each step (N m), shape (N, r), held where missing;
+        NaN throughout when ``effort_commands`` was not recorded.
+    :param command_known: whether a command was recorded for the step, shape (N,).
+    :param signals: controller signals by name, shape (N,) each (NaN where not recorded),
+        plus the computed error and model signals.
+    :param answered: whether a ``controller/state`` message was recorded for the step, (N,).
+    :param reference_names: ``joint_names`` of the reference (``('x', 'y')`` or ``('r',)``).
+    :param reference: reference positions at t_k, shape (N, d) (NaN outside its span).
+    :param reference_rate: reference velocities at t_k, shape (N, d).
+    :param p: tip position from q with the arm data (m), shape (N, 2); None for the joint.
+    :param p_d: desired tip position (m), shape (N, 2); None for the joint.
+    :param end_effector_t: ``end_effector`` stamps (s), shape (E,).
+    :param end_effector: ``end_effector`` (x, y) (m), shape (E, 2).
+    :param active: actuated joints (command columns).
+    :param passive: passive joints.
+    :param loop: loop statistics.
+    :param arm: arm data used for the kinematics and ``det_min`` (None for the joint).
+    :param nominal: nominal data used for ``det_min_nominal`` and ``mismatch_max``.
+    :param arm_source: words saying where ``arm`` came from.
+    :param nominal_source: words saying where ``nominal`` came from.
+    """
+
+    path: Path
+    name: str
+    model: str
+    joint_names: tuple[str, ...]
+    topics: dict[str, str | None]
+    counts: dict[str, int]
+    t: Array
+    stamp_ns: IntArray
+    q: Array
+    qd: Array
+    effort: Array
+    command: Array
+    command_known: NDArray[np.bool_]
+    signals: dict[str, Array]
+    answered: NDArray[np.bool_]
+    reference_names: tuple[str, ...]
+    reference: Array
+    reference_rate: Array
+    p: Array | None
+    p_d: Array | None
+    end_effector_t: Array
+    end_effector: Array
+    active: tuple[int, ...]
+    passive: tuple[int, ...]
+    loop: LoopStats
+    arm: PlanarArmParams | None
+    nominal: PlanarArmParams | None
+    arm_source: str
+    nominal_source: str
+
+    def error(self) -> Array:
+        """Tracking error per step: (N, 2) ``(e_x, e_y)`` (arm, m) or (N,) ``e`` (joint, rad)."""
+        if self.model == 'arm':
+            return np.column_stack([self.signals['e_x'], self.signals['e_y']])
+        return self.signals['e']
+
+    def error_norm(self) -> Array:
+        """``||e||`` (arm, m) or ``|e|`` (joint, rad) per step, shape (N,)."""
+        err = self.error()
+        return np.linalg.norm(err, axis=1) if err.ndim == 2 else np.abs(err)
+
+    def metric_log(self) -> MetricLog:
+        """
+        Select the rows that have a tracking error, as a RunLog-like view for the metrics.
+
+        All rows where no step has one (no reference and no controller state recorded).
+        """
+        keep = np.isfinite(self.error_norm())
+        if not keep.any():
+            keep = np.ones(self.t.size, dtype=bool)
+        return MetricLog(
+            model=self.model, t=self.t[keep], q=self.q[keep], qd=self.qd[keep],
+            command=self.command[keep],
+            signals={name: values[keep] for name, values in self.signals.items()},
+            active=self.active, passive=self.passive)
+
+
+def _states(raw: _Collected, path: Path) -> tuple[IntArray, IntArray, IntArray, Array]:
+    """All state stamps and log times, and the step rows (first message per stamp)."""
+    stamps = np.asarray(raw.states.stamp_ns, dtype=np.int64)
+    logs = np.asarray(raw.states.log_ns, dtype=np.int64)
+    if stamps.size == 0:
+        raise BagError(f'bag {path} has no joint_states messages')
+    order = np.lexsort((logs, stamps))
+    _, first = np.unique(stamps[order], return_index=True)
+    rows = order[first]
+    values = np.asarray([raw.states.rows[i] for i in rows], dtype=float)
+    return stamps, logs, rows, values
+
+
+def _signals(raw: _Collected, row_stamps: IntArray) -> tuple[dict[str, Array], Array]:
+    """Signals by name aligned to the steps, and a 0/1 flag of a recorded controller state."""
+    signals: dict[str, Array] = {}
+    answered = np.zeros(row_stamps.size)
+    for names, stream in raw.signals.items():
+        stamps = np.asarray(stream.stamp_ns, dtype=np.int64)
+        values = first_per_stamp(row_stamps, stamps, np.asarray(stream.rows, dtype=float))
+        answered = np.maximum(answered, np.isfinite(values).any(axis=1))
+        for j, name in enumerate(names):
+            old = signals.get(name)
+            signals[name] = values[:, j] if old is None else np.where(
+                np.isfinite(old), old, values[:, j])
+    return signals, answered
+
+
+def _commands(raw: _Collected, stamps: IntArray, logs: IntArray, row_stamps: IntArray,
+              width: int) -> tuple[Array, NDArray[np.bool_]]:
+    if not raw.commands.rows:
+        return np.full((row_stamps.size, width), math.nan), np.zeros(row_stamps.size, bool)
+    widths = {len(row) for row in raw.commands.rows}
+    if len(widths) != 1:
+        raise BagError(f'effort_commands messages have {sorted(widths)} values; the run needs '
+                       'one fixed length')
+    values = np.asarray(raw.commands.rows, dtype=float)
+    answered, paired = command_steps(stamps, logs, raw.commands.log_ns)
+    command = first_per_stamp(row_stamps, answered[paired], values[paired])
+    known = np.all(np.isfinite(command), axis=1)
+    return hold_last(command), known
+
+
+def _merge(recorded: Array | None, computed: Array) -> Array:
+    if recorded is None:
+        return computed
+    return np.where(np.isfinite(recorded), recorded, computed)
+
+
+def _arm_data(n: int, width: int | None, real: PlanarArmParams | None,
+              nominal_pattern: str) -> tuple[PlanarArmParams, PlanarArmParams]:
+    real = default_arm() if real is None else real
+    if real.n != n:
+        raise BagError(f'the bag has {n} joints but the arm data has {real.n} links: give the '
+                       'arm data of the recorded arm (--arm-yaml)')
+    nominal = nominal_arm(nominal_pattern, real)
+    if width is not None and width != real.r:
+        if width != n:
+            raise BagError(f'effort_commands carry {width} values but the arm data has '
+                           f'{real.r} active joints of {n}')
+        # One command per joint: the run had every joint actuated.
+        real, nominal = real.with_passive((False,) * n), nominal.with_passive((False,) * n)
+    return real, nominal
+
+
+def _arm_signals(signals: dict[str, Array], q: Array, reference: Array, real: PlanarArmParams,
+                 nominal: PlanarArmParams) -> tuple[Array, Array]:
+    p = forward_kinematics_batch(real, q)
+    p_d = np.column_stack([_merge(signals.get(f'p_d_{c}'), reference[:, i])
+                           for i, c in enumerate('xy')])
+    for i, c in enumerate('xy'):
+        signals[f'e_{c}'] = _merge(signals.get(f'e_{c}'), p[:, i] - p_d[:, i])
+    signals['det_dadat'] = gram_det_batch(real, q)
+    signals['det_dadat_nominal'] = gram_det_batch(nominal, q)
+    signals['mismatch'] = mismatch_batch(real, nominal, q)
+    return p, p_d
+
+
+def _joint_signals(signals: dict[str, Array], q: Array, buffer: ReferenceBuffer | None,
+                   t: Array, dt: float, gains: MracGains) -> None:
+    if np.isfinite(signals.get('e', np.full(t.size, math.nan))).all():
+        return
+    thm, thmd = reference_model_output(buffer, t, dt, gains)
+    signals['thm'] = _merge(signals.get('thm'), thm)
+    signals['thm_d'] = _merge(signals.get('thm_d'), thmd)
+    signals['e'] = _merge(signals.get('e'), q[:, 0] - signals['thm'])
+
+
+def bag_name(bag: str | os.PathLike) -> str:
+    """Name a bag: its folder name, or its file name without ``.mcap``."""
+    path = Path(bag)
+    return path.stem if path.suffix == '.mcap' else (path.name or str(path))
+
+
+class _Layout(NamedTuple):
+    """What the model makes of the bag's joints: arm data, command columns, reference size."""
+
+    model: str
+    names: tuple[str, ...]
+    real: PlanarArmParams | None
+    nominal: PlanarArmParams | None
+    active: tuple[int, ...]
+    passive: tuple[int, ...]
+    dimension: int
+
+
+def _first(path: Path, topic: str | None, parse: Callable[[bytes], Any]) -> Any:
+    """Parse the first message of a topic; None where the topic has none."""
+    if topic is None:
+        return None
+    items = iter_raw(path, [topic])
+    try:
+        item = next(items, None)
+        return None if item is None else parse(item.data)
+    except (struct.error, UnicodeDecodeError) as err:
+        raise BagError(f'a {topic} message is malformed ({err})') from err
+    finally:
+        items.close()
+
+
+def _layout(path: Path, roles: Mapping[str, str | None], counts: Mapping[str, int],
+            model: str | None, arm: PlanarArmParams | None, nominal_pattern: str) -> _Layout:
+    """Check the first messages against the model before reading the whole bag."""
+    if counts[roles['joint_states']] == 0:
+        raise BagError(f'bag {path} has no joint_states messages')
+    names = _first(path, roles['joint_states'], JointStateParser())[1]
+    n = len(names)
+    model = model or ('joint' if n == 1 else 'arm')
+    if model == 'joint':
+        if n != 1:
+            raise BagError(f'the joint model needs one joint; joint_states has {n} '
+                           f'({list(names)})')
+        return _Layout(model, names, None, None, (0,), (), 1)
+    command = _first(path, roles['effort_commands'], parse_float64_array)
+    real, nominal = _arm_data(n, None if command is None else len(command), arm,
+                              nominal_pattern)
+    return _Layout(model, names, real, nominal, real.active, real.passive_indices, 2)
+
+
+def read_bag_log(bag: str | os.PathLike, *, model: str | None = None,
+                 namespace: str | None = None, arm: PlanarArmParams | None = None,
+                 arm_source: str | None = None, nominal_pattern: str = 'default',
+                 mrac_gains: MracGains | None = None) -> BagLog:
+    """
+    Read one bag into per-step arrays.
+
+    :param bag: bag folder or ``.mcap`` file.
+    :param model: ``'arm'`` or ``'joint'``; None detects it from the joint count (1: joint).
+    :param namespace: the nodes' namespace; None detects it (see :func:`topic_map`).
+    :param arm: the real arm data; default :func:`default_arm` (spec 4.1).
+    :param arm_source: words naming where ``arm`` came from (for the report).
+    :param nominal_pattern: nominal model pattern of spec 4.1 (``NOMINAL_PATTERNS``).
+    :param mrac_gains: the reference model (a0, a1, b) used when a joint bag has no recorded
+        error; default spec 4.2.
+    :return: the :class:`BagLog`.
+    :raises BagError: the bag cannot be read, is empty, lacks ``joint_states``, or its data do
+        not fit the model (the message says which).
+    """
+    if model is not None and model not in MODELS:
+        raise BagError(f'model must be one of {", ".join(MODELS)} (got {model!r})')
+    if nominal_pattern not in planar_arm.NOMINAL_PATTERNS:
+        raise BagError(f'unknown nominal pattern {nominal_pattern!r}; choose one of '
+                       f'{", ".join(sorted(planar_arm.NOMINAL_PATTERNS))}')
+    path = Path(bag)
+    index = read_index(path)
+    if index.message_count == 0:
+        raise BagError(f'bag {path} is empty: it holds no messages')
+    types = {ch.topic: index.type_of(ch) for ch in index.channels.values()}
+    counts = {ch.topic: index.counts.get(cid, 0) for cid, ch in index.channels.items()}
+    roles = topic_map(types, namespace)
+    _check_types(roles, types)
+    layout = _layout(path, roles, counts, model, arm, nominal_pattern)
+    raw = _collect(path, roles)
+    if raw.buffer is not None and len(raw.reference_names) != layout.dimension:
+        raise BagError(f'the {layout.model} needs a reference of {layout.dimension} '
+                       f'components; the bag has one with {list(raw.reference_names)}')
+    return _build(path, raw, layout, roles, counts, index.end_ns, arm_source, nominal_pattern,
+                  mrac_gains or MracGains())
+
+
+def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str | None],
+           counts: Mapping[str, int], end_ns: int, arm_source: str | None,
+           nominal_pattern: str, mrac_gains: MracGains) -> BagLog:
+    stamps, logs, rows, values = _states(raw, path)
+    row_stamps = stamps[rows]
+    t = row_stamps / NS
+    q, qd, effort = values[:, 0], values[:, 1], values[:, 2]
+    command, known = _commands(raw, stamps, logs, row_stamps, len(layout.active))
+    signals, answered = _signals(raw, row_stamps)
+    ref_pos, ref_vel, _ = reference_at(raw.buffer, t, layout.dimension)
+    loop = _loop(raw, stamps, logs, roles, end_ns)
+    real, nominal = layout.real, layout.nominal
+    if real is not None:
+        p, p_d = _arm_signals(signals, q, ref_pos, real, nominal)
+    else:
+        p = p_d = None
+        _joint_signals(signals, q, raw.buffer, t, loop.dt, mrac_gains)
+    ee = raw.end_effector
+    return BagLog(
+        path=path, name=bag_name(path), model=layout.model, joint_names=layout.names,
+        topics=dict(roles), counts=dict(counts), t=t, stamp_ns=row_stamps, q=q, qd=qd,
+        effort=effort, command=command, command_known=known, signals=signals,
+        answered=answered.astype(bool), reference_names=raw.reference_names, reference=ref_pos,
+        reference_rate=ref_vel, p=p, p_d=p_d,
+        end_effector_t=np.asarray(ee.stamp_ns, dtype=np.int64) / NS,
+        end_effector=np.asarray(ee.rows, dtype=float).reshape(-1, 2), active=layout.active,
+        passive=layout.passive, loop=loop, arm=real, nominal=nominal,
+        arm_source='' if real is None else (arm_source or REAL_SOURCE),
+        nominal_source='' if real is None else f'nominal pattern {nominal_pattern!r}')
+
+
+def _loop(raw: _Collected, stamps: IntArray, logs: IntArray, roles: Mapping[str, str | None],
+          end_ns: int) -> LoopStats:
+    state_streams = list(raw.signals.values())
+    answer_stamps = answer_logs = None
+    if roles['controller_state'] is not None:
+        answer_stamps = np.concatenate([np.asarray(s.stamp_ns, dtype=np.int64)
+                                        for s in state_streams] or [np.zeros(0, np.int64)])
+        answer_logs = np.concatenate([np.asarray(s.log_ns, dtype=np.int64)
+                                      for s in state_streams] or [np.zeros(0, np.int64)])
+    commands = None if roles['effort_commands'] is None else raw.commands.log_ns
+    try:
+        return loop_stats(stamps, logs, command_log_ns=commands, answer_stamp_ns=answer_stamps,
+                          answer_log_ns=answer_logs, bag_end_ns=end_ns)
+    except ValueError as err:
+        raise BagError(f'no loop statistics: {err}') from err
+
+
+# ---------------------------------------------------------------- metrics of a bag
+
+
+def _json_value(value: Any) -> Any:
+    """Plain JSON types: numpy scalars to Python numbers, NaN and inf to None, tuples to lists."""
+    if isinstance(value, Mapping):
+        return {str(k): _json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_json_value(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def window_key(kind: str, start: float) -> str:
+    """Metric key of an error window: ``error_rms_after_2s``, ``error_max_after_2.5s``."""
+    return f'error_{kind}_after_{start:g}s'
+
+
+def _window_metrics(view: MetricLog, error: Array, after: Sequence[float],
+                    have: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for start in after:
+        for kind, fn in (('rms', metrics.rms_after), ('max', metrics.max_after)):
+            key = window_key(kind, start)
+            if key not in have:
+                out[key] = fn(view.t, error, float(start))
+    return out
+
+
+def _torque_rms(view: MetricLog) -> list[float | None]:
+    start = float(view.t[0]) if view.t.size else 0.0
+    return [metrics.rms_after(view.t, view.command[:, j], start)
+            for j in range(view.command.shape[1])]
+
+
+def _share(values: Array | None) -> float | None:
+    if values is None:
+        return None
+    values = values[np.isfinite(values)]
+    return float(np.mean(values > 0.5)) if values.size else None
+
+
+def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, Any]:
+    """
+    Metrics of a bag: spec 3.1 keys through :mod:`.metrics`, then the bag's own keys.
+
+    :param log: the bag's :class:`BagLog`.
+    :param after: start times (s) of the error windows; default :data:`DEFAULT_AFTER` of the
+        model. The spec keys are always there; other start times add ``error_rms_after_<T>s``
+        and ``error_max_after_<T>s``.
+    :return: ``{key: value}`` in a stable order, plain JSON types (None where unknown).
+    """
+    view = log.metric_log()
+    after = DEFAULT_AFTER[log.model] if after is None else tuple(after)
+    out: dict[str, Any] = {'model': log.model}
+    out.update(metrics.metrics(view))
+    error = np.linalg.norm(np.column_stack([view.signals['e_x'], view.signals['e_y']]), axis=1) \
+        if log.model == 'arm' else np.abs(view.signals['e'])
+    out.update(_window_metrics(view, error, after, out))
+    out['torque_rms' if log.model == 'arm' else 'input_rms'] = _torque_rms(view)
+    out['saturation_share'] = _share(view.signals.get('saturated'))
+    if log.model == 'arm':
+        out['det_source'] = log.arm_source
+        out['det_nominal_source'] = log.nominal_source
+    out.update(log.loop.as_dict())
+    out['control_steps'] = log.loop.control_steps
+    out['duration'] = float(log.t[-1] - log.t[0]) if log.t.size else 0.0
+    return _json_value(out)

@@ -1,0 +1,396 @@
+"""
+Bag -> run-log arrays: bags written as the nodes would from a headless run give its metrics.
+
+The bags are built without DDS: a headless :func:`run_scenario` log is serialized message by
+message (``rclpy.serialization``, the nodes' conversion helpers) into a :class:`BagWriter`,
+with synthetic log times (state k received at ``T0 + k * 1 ms``, its command ``latency(k)``
+later, the controller state 10 us after the command).
+"""
+
+from collections.abc import Callable
+from collections.abc import Collection
+
+from geometry_msgs.msg import PointStamped
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from rclpy.serialization import serialize_message
+from robust_adaptive_control.analysis import bag_log
+from robust_adaptive_control.analysis import metrics
+from robust_adaptive_control.dynamics import planar_arm
+from robust_adaptive_control.nodes.conversions import fill_float64_array
+from robust_adaptive_control.nodes.conversions import fill_joint_state
+from robust_adaptive_control.nodes.conversions import float64_array_message
+from robust_adaptive_control.nodes.conversions import joint_state_message
+from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
+from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
+from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
+from robust_adaptive_control.planning.reference_stream import sample_window
+from robust_adaptive_control.recording.bag_writer import BagWriter
+from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.scenarios import build_reference
+from robust_adaptive_control.scenarios import run_scenario
+from robust_adaptive_control.scenarios import RunLog
+from sensor_msgs.msg import JointState
+
+NS = 1_000_000_000
+MS = 1_000_000
+T0 = 1_700_000_000 * NS
+REFERENCE_EVERY = 50  # steps between reference windows: 20 Hz at 1 kHz, as the trajectory node
+MRAC_DURATION = 21.0  # s: long enough for the t >= 20 s error window
+
+
+def jitter_latency(k: int) -> int:
+    """Known, deterministic command latency of step k: 150 us + (37 k mod 100) us."""
+    return 150_000 + (37 * k % 100) * 1_000
+
+
+def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: bool = True,
+                  latency: Callable[[int], int] = jitter_latency,
+                  drop_states: Collection[int] = (), drop_commands: Collection[int] = (),
+                  drop_controller_states: Collection[int] = (),
+                  republish: Collection[int] = ()):
+    """
+    Write a headless run as the simulator, controller and trajectory nodes would publish it.
+
+    :param path: new bag folder.
+    :param log: the run.
+    :param namespace: topic prefix (``/demo``) or ''.
+    :param controller_state: False leaves ``controller/state`` out of the bag.
+    :param latency: log-time delay (ns) of step k's command after its state.
+    :param drop_states: steps whose ``joint_states`` message the recorder lost.
+    :param drop_commands: steps whose ``effort_commands`` message the recorder lost.
+    :param drop_controller_states: steps whose ``controller/state`` the recorder lost.
+    :param republish: steps whose state the lockstep simulator sent twice (0.1 ms apart).
+    :return: the bag folder.
+    """
+    sc = log.scenario
+    arm = sc.model == 'arm'
+    dt_ns = round(sc.dt * NS)
+    names = [f'joint{i + 1}' for i in range(log.q.shape[1])] if arm else ['joint']
+    state_msg = joint_state_message(names)
+    command_msg = float64_array_message(log.command.shape[1])
+    signal_names = list(log.signals)
+    signal_values = np.column_stack([log.signals[name] for name in signal_names])
+    ref_fn = build_reference(sc)
+    topic = {name: f'{namespace}/{name}' for name in (
+        'joint_states', 'effort_commands', 'controller/state', 'reference', 'end_effector')}
+    with BagWriter(path) as writer:
+        writer.add_topic(topic['joint_states'], 'sensor_msgs/msg/JointState')
+        writer.add_topic(topic['effort_commands'], 'std_msgs/msg/Float64MultiArray')
+        writer.add_topic(topic['reference'], 'trajectory_msgs/msg/JointTrajectory')
+        if controller_state:
+            writer.add_topic(topic['controller/state'], 'sensor_msgs/msg/JointState')
+        if arm:
+            writer.add_topic(topic['end_effector'], 'geometry_msgs/msg/PointStamped')
+        for k in range(log.t.size):
+            now = T0 + k * MS
+            if k % REFERENCE_EVERY == 0:
+                window = sample_window(ref_fn, k * sc.dt, 1.0, 0.01)
+                msg = window_to_trajectory(window, ARM_REFERENCE_NAMES if arm
+                                           else JOINT_REFERENCE_NAMES)
+                writer.write(topic['reference'], serialize_message(msg), now)
+            effort = np.zeros(len(names)) if k == 0 else log.applied[k - 1]
+            fill_joint_state(state_msg, k * dt_ns, log.q[k], log.qd[k], effort)
+            if k not in drop_states:
+                writer.write(topic['joint_states'], serialize_message(state_msg), now + 1)
+            if k in republish:
+                writer.write(topic['joint_states'], serialize_message(state_msg),
+                             now + 100_000)
+            if arm:
+                tip = PointStamped()
+                tip.header.stamp = state_msg.header.stamp
+                tip.point.x, tip.point.y = float(log.p[k, 0]), float(log.p[k, 1])
+                writer.write(topic['end_effector'], serialize_message(tip), now + 2)
+            answer = now + 1 + latency(k) + (100_000 if k in republish else 0)
+            if k not in drop_commands:
+                fill_float64_array(command_msg, log.command[k])
+                writer.write(topic['effort_commands'], serialize_message(command_msg), answer)
+            if controller_state and k not in drop_controller_states:
+                state = JointState(name=signal_names)
+                state.header.stamp = state_msg.header.stamp
+                state.position = [float(v) for v in signal_values[k]]
+                writer.write(topic['controller/state'], serialize_message(state),
+                             answer + 10_000)
+    return path
+
+
+@pytest.fixture(scope='module')
+def arm_run():
+    return run_scenario('arm_default')
+
+
+@pytest.fixture(scope='module')
+def mrac_run():
+    return run_scenario('mrac_default', duration=MRAC_DURATION)
+
+
+@pytest.fixture(scope='module')
+def arm_bag(arm_run, tmp_path_factory):
+    return write_run_bag(tmp_path_factory.mktemp('bags') / 'arm_default', arm_run)
+
+
+@pytest.fixture(scope='module')
+def mrac_bag(mrac_run, tmp_path_factory):
+    return write_run_bag(tmp_path_factory.mktemp('bags') / 'mrac_default', mrac_run)
+
+
+@pytest.fixture(scope='module')
+def arm_log(arm_bag):
+    return bag_log.read_bag_log(arm_bag)
+
+
+@pytest.fixture(scope='module')
+def short_arm_run():
+    return run_scenario('arm_default', duration=0.5)
+
+
+def _assert_same_metrics(got: dict, expected: dict, rtol: float = 0.0, atol: float = 0.0,
+                         loose: Collection[str] = ()) -> None:
+    for key, value in expected.items():
+        if value is None:
+            assert got[key] is None, key
+        elif key in loose:
+            assert_allclose(got[key], value, rtol=1e-12, atol=1e-12, err_msg=key)
+        else:
+            assert_allclose(got[key], value, rtol=rtol, atol=atol, err_msg=key)
+
+
+def test_arm_bag_gives_the_metrics_of_the_headless_run(arm_log, arm_run):
+    log = arm_log
+    assert log.model == 'arm'
+    assert log.joint_names == ('joint1', 'joint2', 'joint3')
+    assert log.active == (0, 1) and log.passive == (2,)
+    assert_allclose(log.t, arm_run.t, rtol=0, atol=1e-12)
+    assert_allclose(log.q, arm_run.q, rtol=0, atol=0)
+    assert_allclose(log.command, arm_run.command, rtol=0, atol=0)
+    # The simulator's effort at k is the torque applied over step k - 1.
+    assert_allclose(log.effort[1:], arm_run.applied[:-1], rtol=0, atol=0)
+    got = bag_log.bag_metrics(log)
+    # det and mismatch are recomputed from q (closed form here, the law's own arithmetic
+    # in the run): equal to round-off; everything else is the same arrays, so exactly equal.
+    _assert_same_metrics(got, metrics.metrics(arm_run),
+                         loose=('det_min', 'det_min_nominal', 'mismatch_max'))
+    assert set(metrics.ARM_KEYS) <= set(got)
+
+
+def test_arm_bag_loop_statistics(arm_log):
+    got = bag_log.bag_metrics(arm_log)
+    # Answer = controller state, 10 us after the command; the command follows its state by
+    # jitter_latency(k) - the +1 ns offset of the state cancels.
+    latencies = np.array([jitter_latency(k) + 10_000 for k in range(5000)]) / NS
+    assert got['latency_p50'] == pytest.approx(np.percentile(latencies, 50), abs=1e-12)
+    assert got['latency_p99'] == pytest.approx(np.percentile(latencies, 99), abs=1e-12)
+    assert got['latency_max'] == pytest.approx(latencies.max(), abs=1e-12)
+    assert got['rate_achieved'] == pytest.approx(1000.0)
+    assert got['missed_steps'] == 0
+    assert got['dropped_messages'] == 0
+    assert got['control_steps'] == 5000
+    assert got['saturation_share'] == 0.0
+    assert got['det_source'] == bag_log.REAL_SOURCE
+
+
+def test_mrac_bag_gives_the_metrics_of_the_headless_run(mrac_bag, mrac_run):
+    log = bag_log.read_bag_log(mrac_bag)
+    assert log.model == 'joint' and log.passive == () and log.active == (0,)
+    got = bag_log.bag_metrics(log)
+    _assert_same_metrics(got, metrics.metrics(mrac_run))
+    # The two default windows each add the other statistic.
+    e = np.abs(mrac_run.signals['e'])
+    assert got['error_max_after_20s'] == pytest.approx(e[mrac_run.t >= 20.0 - 1e-9].max())
+    assert got['error_rms_after_100s'] is None
+    assert got['input_rms'][0] == pytest.approx(np.sqrt(np.mean(mrac_run.command[:, 0] ** 2)))
+
+
+def test_without_controller_state_the_error_comes_from_the_reference(short_arm_run, tmp_path):
+    run = short_arm_run
+    bag = write_run_bag(tmp_path / 'arm', run, controller_state=False, latency=lambda k: 300_000)
+    log = bag_log.read_bag_log(bag)
+    # p - p_d with p from q and p_d interpolated from the 10 ms reference windows: the quintic
+    # Hermite interpolation is exact to round-off for the quintic-timed circle.
+    expected = np.column_stack([run.signals['e_x'], run.signals['e_y']])
+    assert_allclose(log.error(), expected, rtol=0, atol=1e-12)
+    got = bag_log.bag_metrics(log, after=(0.25,))
+    assert got['error_rms_after_0.25s'] == pytest.approx(
+        metrics.rms_after(run.t, np.linalg.norm(expected, axis=1), 0.25), rel=1e-9)
+    assert got['torque_peak'] == metrics.metrics(run)['torque_peak']
+    assert got['theta_hat_final'] is None and got['saturation_share'] is None
+    # Latency then pairs each command with the state before it.
+    assert got['latency_p50'] == pytest.approx(300e-6, abs=1e-12)
+    assert got['latency_max'] == pytest.approx(300e-6, abs=1e-12)
+    assert got['missed_steps'] == 0
+
+
+def test_joint_without_controller_state_runs_the_reference_model(tmp_path):
+    run = run_scenario('mrac_default', duration=2.0)
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'joint', run, controller_state=False))
+    # thm from the spec 2.1 model driven by the recorded r(t): the law's own model output.
+    assert_allclose(log.signals['thm'], run.signals['thm'], rtol=0, atol=1e-9)
+    assert_allclose(log.signals['e'], run.signals['e'], rtol=0, atol=1e-9)
+    assert bag_log.bag_metrics(log)['gains_final'] is None
+
+
+def test_lost_and_republished_messages(short_arm_run, tmp_path):
+    run = short_arm_run
+    bag = write_run_bag(tmp_path / 'lossy', run, drop_states=(100,), drop_commands=(200,),
+                        drop_controller_states=(300,), republish=(400, 401))
+    log = bag_log.read_bag_log(bag)
+    got = bag_log.bag_metrics(log)
+    # One state gap, one command and one controller state missing on one side only.
+    assert got['dropped_messages'] == 3
+    assert got['missed_steps'] == 0
+    assert got['control_steps'] == 499
+    assert log.t.size == 499 and not np.any(np.isclose(log.t, 0.1))
+    # The re-sent states are not new steps; their answers count from the first receipt.
+    assert got['latency_max'] == pytest.approx(
+        (100_000 + max(jitter_latency(400), jitter_latency(401)) + 10_000) / NS, abs=1e-12)
+    # The lost command of step 200 is held from step 199 (what the simulator applies).
+    row = int(np.flatnonzero(np.isclose(log.t, 0.2))[0])
+    assert not log.command_known[row]
+    assert_allclose(log.command[row], run.command[199])
+    # Both answers of step 250 lost: a missed step.
+    bag = write_run_bag(tmp_path / 'missed', run, drop_commands=(250,),
+                        drop_controller_states=(250,))
+    assert bag_log.bag_metrics(bag_log.read_bag_log(bag))['missed_steps'] == 1
+
+
+def test_namespaced_topics_are_found_or_chosen(tmp_path):
+    bag = write_run_bag(tmp_path / 'ns', run_scenario('arm_default', duration=0.2),
+                        namespace='/demo')
+    log = bag_log.read_bag_log(bag)
+    assert log.topics['joint_states'] == '/demo/joint_states'
+    assert log.topics['controller_state'] == '/demo/controller/state'
+    assert bag_log.read_bag_log(bag, namespace='demo').t.size == 200
+    with pytest.raises(BagError, match='no /other/joint_states topic'):
+        bag_log.read_bag_log(bag, namespace='/other')
+    topics = bag_log.topic_map(['/a/joint_states', '/b/joint_states'], 'b')
+    assert topics['joint_states'] == '/b/joint_states' and topics['reference'] is None
+    with pytest.raises(BagError, match='several joint_states topics'):
+        bag_log.topic_map(['/a/joint_states', '/b/joint_states'])
+    with pytest.raises(BagError, match='no joint_states topic'):
+        bag_log.topic_map(['/clock'])
+
+
+def test_fully_actuated_arm_has_no_passive_joint(tmp_path):
+    run = run_scenario('arm_fully_actuated', duration=0.3)
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'full', run))
+    assert log.passive == () and log.active == (0, 1, 2)
+    got = bag_log.bag_metrics(log)
+    assert got['passive_angle_range'] is None and len(got['torque_peak']) == 3
+    assert got['torque_peak'] == metrics.metrics(run)['torque_peak']
+
+
+def test_model_and_arm_data_must_fit_the_bag(short_arm_run, tmp_path):
+    arm_bag = write_run_bag(tmp_path / 'fit', short_arm_run)
+    with pytest.raises(BagError, match='one joint'):
+        bag_log.read_bag_log(arm_bag, model='joint')
+    two_links = planar_arm.PlanarArmParams(
+        lengths=(0.5, 0.5), com=(0.25, 0.25), masses=(1.0, 1.0), inertias=(0.02, 0.02),
+        passive=(False, False))
+    with pytest.raises(BagError, match='3 joints but the arm data has 2 links'):
+        bag_log.read_bag_log(arm_bag, arm=two_links)
+    with pytest.raises(BagError, match='unknown nominal pattern'):
+        bag_log.read_bag_log(arm_bag, nominal_pattern='nope')
+    log = bag_log.read_bag_log(arm_bag, nominal_pattern='exact')
+    # Nominal = real: the decoupling matrices agree, so the mismatch vanishes.
+    assert bag_log.bag_metrics(log)['mismatch_max'] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_wrong_topic_type_and_empty_bags_are_refused(tmp_path):
+    with BagWriter(tmp_path / 'typed') as writer:
+        writer.add_topic('/joint_states', 'std_msgs/msg/Float64MultiArray')
+        writer.write('/joint_states', serialize_message(float64_array_message(3)), T0)
+    with pytest.raises(BagError, match='has type std_msgs/msg/Float64MultiArray'):
+        bag_log.read_bag_log(tmp_path / 'typed')
+    with BagWriter(tmp_path / 'empty') as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    with pytest.raises(BagError, match='empty'):
+        bag_log.read_bag_log(tmp_path / 'empty')
+    with BagWriter(tmp_path / 'quiet') as writer:
+        writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        writer.add_topic('/effort_commands', 'std_msgs/msg/Float64MultiArray')
+        writer.write('/effort_commands', serialize_message(float64_array_message(2)), T0)
+    with pytest.raises(BagError, match='no joint_states messages'):
+        bag_log.read_bag_log(tmp_path / 'quiet')
+
+
+def test_first_per_stamp_and_hold_last():
+    rows = np.array([0, 10, 20, 30])
+    stamps = np.array([10, 30, 10, 40])
+    values = np.array([[1.0], [2.0], [3.0], [4.0]])
+    assert_allclose(bag_log.first_per_stamp(rows, stamps, values)[:, 0],
+                    [np.nan, 1.0, np.nan, 2.0])
+    held = bag_log.hold_last(np.array([[np.nan], [1.0], [np.nan], [np.nan], [5.0]]))
+    assert_allclose(held[:, 0], [0.0, 1.0, 1.0, 1.0, 5.0])
+
+
+def test_mismatch_batch_matches_the_numpy_model():
+    real, nominal = planar_arm.default_arm(), planar_arm.nominal_arm('reverse')
+    q = np.random.default_rng(3).uniform(-np.pi, np.pi, size=(20, 3))
+    expected = [np.linalg.norm(planar_arm.decoupling_matrix(real, qi)
+                               @ np.linalg.inv(planar_arm.decoupling_matrix(nominal, qi))
+                               - np.eye(2), 2) for qi in q]
+    assert_allclose(bag_log.mismatch_batch(real, nominal, q), expected, rtol=1e-9)
+
+
+def _schema_decode(type_name: str, data: bytes):
+    from mcap_ros2._dynamic import generate_dynamic
+    from robust_adaptive_control.recording.schema import schema_definition
+
+    _, text = schema_definition(type_name)
+    return generate_dynamic(type_name, text)[type_name](data)
+
+
+def test_trajectory_parser_reads_back_the_node_message():
+    window = sample_window(lambda t: ((t, 2 * t), (1.0, 2.0), (0.0, -1.0)), 1.25, 0.05, 0.01)
+    data = serialize_message(window_to_trajectory(window, ('x', 'y'), frame_id='base'))
+    names, back = bag_log.parse_joint_trajectory(data)
+    assert names == ('x', 'y')
+    assert back.times == window.times
+    assert back.positions == window.positions
+    assert back.accelerations == window.accelerations
+    decoded = _schema_decode('trajectory_msgs/msg/JointTrajectory', data)
+    assert [list(p.velocities) for p in decoded.points] == [list(v) for v in back.velocities]
+
+
+def test_point_parser_agrees_with_the_schema_decoder():
+    msg = PointStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 5
+    msg.header.frame_id = 'arm_base'
+    msg.point.x, msg.point.y, msg.point.z = 0.25, -0.125, 9.0
+    data = serialize_message(msg)
+    assert bag_log.parse_point_stamped(data) == (3 * NS + 5, 0.25, -0.125)
+    decoded = _schema_decode('geometry_msgs/msg/PointStamped', data)
+    assert (decoded.point.x, decoded.point.y) == (0.25, -0.125)
+
+
+@pytest.mark.parametrize('names, position, velocity, effort, frame', [
+    (['joint1', 'joint2', 'joint3'], [0.1, -2.0, 3.5], [1.0, 2.0, 3.0], [0.0, 0.5, 0.0], ''),
+    (['e', 'theta_hat_0', 'saturated'], [1e-300, -0.0, 7.25], [], [], 'odd_frame'),
+    (['j'], [], [], [], 'x'),
+])
+def test_cdr_reader_agrees_with_the_schema_decoder(names, position, velocity, effort, frame):
+    msg = JointState(name=names, position=position, velocity=velocity, effort=effort)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345_678_901
+    msg.header.frame_id = frame
+    data = serialize_message(msg)
+    parse = bag_log.JointStateParser()
+    for _ in range(2):  # the second read reuses the cached name block
+        stamp, got_names, got_pos, got_vel, got_eff = parse(data)
+        assert stamp == 12 * NS + 345_678_901
+        assert got_names == tuple(names)
+        assert (got_pos, got_vel, got_eff) == (tuple(position), tuple(velocity), tuple(effort))
+    decoded = _schema_decode('sensor_msgs/msg/JointState', data)
+    assert list(got_pos) == list(decoded.position) and list(got_names) == list(decoded.name)
+
+
+def test_cdr_reader_reads_the_float64_array_and_refuses_other_encodings():
+    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import MultiArrayDimension
+
+    msg = Float64MultiArray(data=[1.5, -2.5])
+    msg.layout.dim = [MultiArrayDimension(label='joints', size=2, stride=2)]
+    msg.layout.data_offset = 0
+    assert bag_log.parse_float64_array(serialize_message(msg)) == (1.5, -2.5)
+    with pytest.raises(BagError, match='not plain CDR'):
+        bag_log.CdrReader(b'\x00\x03\x00\x00')

@@ -1,0 +1,319 @@
+"""
+Recorder node: raw subscriptions to the run's topics, written to a rosbag2-format MCAP bag.
+
+A thin wrapper over :class:`robust_adaptive_control.recording.bag_writer.BagWriter`. Topics are
+subscribed as soon as discovery shows a publisher, with a QoS adapted to the publishers (as
+rosbag2 does), and the serialized bytes are queued for a writing thread
+(:class:`~robust_adaptive_control.recording.bag_writer.BackgroundBagWriter`), so a slow disk
+never stalls the subscriptions (RECORDING_NOTES.md 3-5). Log and publish time are
+``time.time_ns()`` in the callback: the EventsExecutor of this rclpy build cannot call a
+callback that also takes the message info.
+"""
+
+from collections.abc import Callable
+from collections.abc import Sequence
+import gc
+import importlib
+import signal
+import sys
+import time
+from typing import Any
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes.params import ParamSpec
+from robust_adaptive_control.recording import schema
+from robust_adaptive_control.recording.bag_writer import BackgroundBagWriter
+from robust_adaptive_control.recording.bag_writer import BagWriter
+from robust_adaptive_control.recording.bag_writer import DEFAULT_CHUNK_SIZE
+from robust_adaptive_control.recording.errors import BagError
+
+# Relative names resolve in the recorder's namespace, as the publishing nodes' names do.
+DEFAULT_TOPICS = [
+    'joint_states', 'effort_commands', 'end_effector', 'reference', 'controller/state',
+    'trajectory/path', 'simulator/status', 'diagnostics', '/clock', '/parameter_events']
+# Keep-last depth of each subscription: 1 s of a 1 kHz topic waits while the process is starved
+# of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept).
+SUBSCRIPTION_DEPTH = 1000
+SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
+
+TABLE = [
+    ParamSpec('topics', DEFAULT_TOPICS,
+              'topics to record; relative names resolve in the node namespace', read_only=True),
+    ParamSpec('output', '', 'bag folder to create (must not exist); empty: '
+              'runs/bag_<YYYY_MM_DD-HH_MM_SS> under the working directory', read_only=True),
+    ParamSpec('compression', 'zstd', 'MCAP chunk compression', read_only=True,
+              constraints='one of none, zstd, lz4'),
+    ParamSpec('chunk_size', DEFAULT_CHUNK_SIZE, 'bytes of messages per MCAP chunk (B)',
+              read_only=True, range=(4096, 1 << 30)),
+    ParamSpec('flush_period', 0.1, 'period of closing the open chunk and flushing it to the OS '
+              '(s): a killed recorder loses at most about this much', read_only=True,
+              range=(0.01, 10.0)),
+    ParamSpec('discovery_period', 0.5, 'period of looking for publishers of the topics not '
+              'subscribed yet (s)', read_only=True, range=(0.05, 60.0)),
+]
+
+
+def message_class(type_name: str) -> type:
+    """
+    Import the Python class of a message type.
+
+    :param type_name: ``pkg/msg/Type`` (or ``pkg/Type``).
+    :return: the generated message class, e.g. ``sensor_msgs.msg.JointState``.
+    :raises BagError: the package or type is not installed.
+    """
+    package, namespace, name = schema.split_type_name(type_name)
+    try:
+        return getattr(importlib.import_module(f'{package}.{namespace}'), name)
+    except (ImportError, AttributeError) as err:
+        raise BagError(f'message type {type_name} is not installed ({err})') from err
+
+
+def offered_qos(info: TopicEndpointInfo) -> dict[str, Any]:
+    """
+    Describe one publisher's QoS as a plain dict for :func:`bag_writer.qos_to_v9`.
+
+    :param info: an entry of ``Node.get_publishers_info_by_topic``.
+    :return: policies as rmw enum members, durations in ns.
+    """
+    qos = info.qos_profile
+    return {
+        'history': qos.history, 'depth': qos.depth, 'reliability': qos.reliability,
+        'durability': qos.durability, 'deadline': qos.deadline.nanoseconds,
+        'lifespan': qos.lifespan.nanoseconds, 'liveliness': qos.liveliness,
+        'liveliness_lease_duration': qos.liveliness_lease_duration.nanoseconds,
+        'avoid_ros_namespace_conventions': qos.avoid_ros_namespace_conventions,
+    }
+
+
+def subscription_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
+    """
+    Choose a subscription QoS that matches every publisher (rosbag2 ``adapt_request_to_offers``).
+
+    :param publishers: the topic's publishers.
+    :return: reliable unless a publisher is best effort; transient local only if all are.
+    """
+    profiles = [p.qos_profile for p in publishers]
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in profiles)
+    latched = bool(profiles) and all(
+        q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in profiles)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def common_type_hash(publishers: Sequence[TopicEndpointInfo]) -> str:
+    """
+    Return the type hash all publishers report, or ``''`` if they differ or report none.
+
+    :param publishers: the topic's publishers.
+    :return: ``RIHS01_...`` or ``''`` (never the literal ``INVALID``).
+    """
+    hashes = {str(p.topic_type_hash) for p in publishers}
+    if len(hashes) != 1:
+        return ''
+    value = hashes.pop()
+    return '' if value == 'INVALID' else value
+
+
+def default_output() -> str:
+    """Return ``runs/bag_<YYYY_MM_DD-HH_MM_SS>`` for the current local time."""
+    return time.strftime('runs/bag_%Y_%m_%d-%H_%M_%S')
+
+
+class RecorderNode(Node):
+    """
+    Record the configured topics into one bag; call :meth:`close` to finish it.
+
+    :param kwargs: passed to ``Node.__init__`` (tests inject ``context``, overrides, cli_args).
+    :raises BagError: the output folder exists or cannot be created; a bad compression.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        value = params.declare(self, TABLE)
+        self._wanted = {self.resolve_topic_name(t): t for t in value['topics']}
+        output = value['output'] or default_output()
+        self._writer = BackgroundBagWriter(
+            BagWriter(output, compression=value['compression'], chunk_size=value['chunk_size']),
+            flush_period=value['flush_period'])
+        self._subscribed: dict[str, Any] = {}
+        self._error: BagError | None = None
+        self._closed = False
+        self._dropped_reported = 0
+        self._check_timer = self.create_timer(value['flush_period'], self._check)
+        self._discovery_timer = self.create_timer(value['discovery_period'], self.discover)
+        self.get_logger().info(f'recording to {self._writer.path}')
+        self.discover()
+
+    @property
+    def output(self) -> str:
+        """The bag folder being written."""
+        return str(self._writer.path)
+
+    @property
+    def error(self) -> BagError | None:
+        """The write error that stopped the recording (disk full), or None."""
+        return self._error
+
+    @property
+    def subscribed_topics(self) -> list[str]:
+        """Fully qualified names of the topics subscribed so far."""
+        return list(self._subscribed)
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages recorded so far, per subscribed topic."""
+        return self._writer.message_counts
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has a publisher now; stop looking when done."""
+        if self._closed:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._wanted and name not in self._subscribed and types:
+                self._subscribe(name, types)
+        if len(self._subscribed) == len(self._wanted):
+            self._discovery_timer.cancel()
+
+    def _subscribe(self, name: str, types: list[str]) -> None:
+        publishers = self.get_publishers_info_by_topic(name)
+        if not publishers:
+            return
+        type_name = types[0]
+        if len(types) > 1:
+            self.get_logger().warning(f'{name} has several types {types}; recording {type_name}')
+        try:
+            msg_type = message_class(type_name)
+            self._writer.add_topic(name, type_name, [offered_qos(p) for p in publishers],
+                                   common_type_hash(publishers))
+        except BagError as err:
+            self.get_logger().error(f'cannot record {name}: {err}')
+            self._wanted.pop(name)
+            return
+        self._subscribed[name] = self.create_subscription(
+            msg_type, name, self._callback_for(name), subscription_qos(publishers), raw=True)
+        self.get_logger().info(f'recording {name} ({type_name})')
+
+    def _callback_for(self, topic: str) -> Callable[[bytes], None]:
+        write = self._writer.write
+        now_ns = time.time_ns
+
+        def on_message(data: bytes) -> None:
+            stamp = now_ns()
+            try:
+                write(topic, data, stamp, stamp)
+            except BagError as err:
+                self._fail(err)
+
+        return on_message
+
+    def _check(self) -> None:
+        """Surface the writing thread's failure and any refused (queue full) messages."""
+        try:
+            self._writer.check()
+        except BagError as err:
+            self._fail(err)
+        if self._writer.dropped > self._dropped_reported:
+            self._dropped_reported = self._writer.dropped
+            self.get_logger().warning(
+                f'{self._dropped_reported} messages dropped so far: the disk is slower than '
+                'the messages arrive')
+
+    def _fail(self, err: BagError) -> None:
+        if self._error is None:
+            self._error = err
+            self.get_logger().error(f'recording stopped: {err}')
+
+    def close(self) -> dict[str, int]:
+        """
+        Stop recording and finish the bag (metadata, index, metadata.yaml); log the counts.
+
+        :return: messages recorded per topic.
+        """
+        if self._closed:
+            return self._writer.message_counts
+        self._closed = True
+        self._check_timer.cancel()
+        self._discovery_timer.cancel()
+        for subscription in self._subscribed.values():
+            self.destroy_subscription(subscription)
+        try:
+            self._writer.close()
+        except BagError as err:
+            self._fail(err)
+        counts = self._writer.message_counts
+        dropped = f'; {self._writer.dropped} dropped (queue full)' if self._writer.dropped else ''
+        summary = ', '.join(f'{topic} {count}' for topic, count in counts.items()) or 'nothing'
+        self.get_logger().info(
+            f'recorded {sum(counts.values())} messages to {self._writer.path}: {summary}'
+            f'{dropped}')
+        return counts
+
+
+class _StopFlag:
+    """Set by SIGINT and SIGTERM; the spin loop checks it every SPIN_TIMEOUT."""
+
+    def __init__(self) -> None:
+        self.is_set = False
+        signal.signal(signal.SIGINT, self._set)
+        signal.signal(signal.SIGTERM, self._set)
+
+    def _set(self, signum: int, frame: Any) -> None:
+        self.is_set = True
+
+
+def _record(node: RecorderNode, stop: _StopFlag) -> None:
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    # Everything allocated so far lives for the whole run: keep it out of every collection.
+    gc.freeze()
+    try:
+        while not stop.is_set and node.error is None:
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    except ExternalShutdownException:
+        pass
+    finally:
+        node.close()
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=1.0)
+
+
+def main(args: list[str] | None = None) -> int:
+    """
+    Run the recorder until SIGINT or SIGTERM, then finish the bag.
+
+    :param args: command line arguments for rclpy (``--ros-args ...``); default sys.argv.
+    :return: 0 on a clean stop, 1 if the bag could not be created or a write failed.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopFlag()
+    code = 0
+    try:
+        node = RecorderNode()
+    except (BagError, ParameterException) as err:
+        print(f'recorder: error: {err}', file=sys.stderr)
+        code = 1
+    else:
+        try:
+            _record(node, stop)
+        finally:
+            code = 1 if node.error is not None else 0
+            node.destroy_node()
+    rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

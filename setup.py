@@ -16,14 +16,16 @@ setup(
         (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML', 'matplotlib'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML',
+                      'matplotlib'],
     zip_safe=True,
     maintainer='robust_adaptive_control developers',
     maintainer_email='maintainers@robust-adaptive-control.invalid',
     description='Robust adaptive control of underactuated manipulators and a space-manipulator '
                 'joint, with simulator, trajectory planner, recording and analysis for ROS 2.',
     license='Apache-2.0',
-    extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'ruff', 'colcon-core', 'colcon-ros']},
+    extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'ruff', 'colcon-core',
+                             'colcon-ros']},
     entry_points={
         'console_scripts': [
             'simulator = robust_adaptive_control.nodes.simulator_node:main',

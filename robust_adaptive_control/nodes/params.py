@@ -1,0 +1,214 @@
+"""
+Table-driven ROS parameters and the Jazzy ``main()`` shared by every node of the package.
+
+A node lists its parameters once, as a table of :class:`ParamSpec` rows (name, default,
+description with unit, read-only flag, inclusive range), the hand-written equivalent of a
+generate_parameter_library YAML (STYLE.md section 3). :class:`ValidatedParameters` declares the
+table with full descriptors, builds the node's configuration object from the values (the builder
+raises ``ValueError`` with a sentence), refuses any later set that would not build, with that
+sentence as the reason, and hands accepted changes to the node after they are stored.
+
+Typical use inside a node's ``__init__``::
+
+    self.params = ValidatedParameters(self, TABLE, build=MyConfig.from_parameters,
+                                      on_change=self._reconfigure)
+    config = self.params.config          # built from the declared values (fail fast)
+
+A node without rules across parameters can simply call ``values = declare(self, TABLE)``. At
+the bottom of the node module::
+
+    def main(args=None):
+        return params.main(MyNode, args)
+"""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Callable
+from collections.abc import Mapping
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+from typing import Generic
+from typing import TypeVar
+
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import Executor
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+ConfigT = TypeVar('ConfigT')
+NodeT = TypeVar('NodeT', bound=Node)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """
+    One row of a node's parameter table.
+
+    :param name: parameter name, dotted for groups (``arm.masses``); units never in the name.
+    :param default: default value; its Python type fixes the parameter type (write floats as
+        ``1.0``, arrays as lists of one element type).
+    :param description: meaning, unit and valid values, shown by ``ros2 param describe``.
+    :param read_only: True for structure (model, rate, topics, physical data).
+    :param range: inclusive ``(low, high)`` bounds for a number: an ``IntegerRange`` when the
+        default is an int, a ``FloatingPointRange`` when it is a float; rclpy then refuses
+        values outside before any callback runs.
+    :param constraints: free text for ``additional_constraints`` (e.g. the allowed strings).
+    :param dynamic_typing: accept any type (the builder then checks it), e.g. a parameter that
+        is either a bool mask or a list of joint numbers.
+    """
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = False
+    range: tuple[float, float] | None = None
+    constraints: str = ''
+    dynamic_typing: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Return the ``ParameterDescriptor`` of this row."""
+        desc = ParameterDescriptor(
+            description=self.description, read_only=self.read_only,
+            additional_constraints=self.constraints, dynamic_typing=self.dynamic_typing)
+        if self.range is not None:
+            low, high = self.range
+            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
+                raise TypeError(f'parameter {self.name}: a range needs a numeric default')
+            if isinstance(self.default, int):
+                desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+            else:
+                desc.floating_point_range = [
+                    FloatingPointRange(from_value=float(low), to_value=float(high))]
+        return desc
+
+
+def plain(value: Any) -> Any:
+    """Return a parameter value as plain Python: arrays (``array.array``, list) become tuples."""
+    if isinstance(value, (array.array, list, tuple)):
+        return tuple(value)
+    return value
+
+
+def declare(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
+    """
+    Declare every row of ``table`` on ``node``; overrides (YAML, CLI, tests) take precedence.
+
+    :return: name -> current value (plain Python, see :func:`plain`).
+    """
+    node.declare_parameters('', [(row.name, row.default, row.descriptor()) for row in table])
+    return read(node, [row.name for row in table])
+
+
+def read(node: Node, names: Sequence[str]) -> dict[str, Any]:
+    """Return the current values of the named (declared) parameters, as plain Python."""
+    return {name: plain(node.get_parameter(name).value) for name in names}
+
+
+class ValidatedParameters(Generic[ConfigT]):
+    """
+    The parameters of one node, validated as a whole by a configuration builder.
+
+    Rows already declared on the node (e.g. a read-only selector declared first because its
+    value picks the defaults of other rows) are read, not declared again.
+
+    :param node: the node that owns the parameters.
+    :param table: its parameter table.
+    :param build: values (name -> plain value) -> configuration; raises ``ValueError`` with a
+        human sentence when the values are inconsistent (a ``TypeError`` from a later set is
+        refused the same way).
+    :param on_change: called after an accepted set with the new configuration and the names
+        that changed (post-set callback: the new values are already stored).
+    :raises ValueError: from ``build`` when the declared values do not build (fail fast).
+    """
+
+    def __init__(self, node: Node, table: Sequence[ParamSpec],
+                 build: Callable[[Mapping[str, Any]], ConfigT],
+                 on_change: Callable[[ConfigT, frozenset[str]], None] | None = None) -> None:
+        self._build = build
+        self._on_change = on_change
+        declare(node, [row for row in table if not node.has_parameter(row.name)])
+        self.values: dict[str, Any] = read(node, [row.name for row in table])
+        self.config: ConfigT = build(self.values)
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._apply)
+
+    def _owned(self, parameters: Sequence[Parameter]) -> dict[str, Any]:
+        # Names this table does not own (use_sim_time, another helper's rows) pass through.
+        return {p.name: plain(p.value) for p in parameters if p.name in self.values}
+
+    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
+        changed = self._owned(parameters)
+        if changed:
+            try:
+                self._build({**self.values, **changed})
+            except (ValueError, TypeError) as err:
+                # TypeError too: a value of a dynamically typed row must not crash the service.
+                return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, parameters: list[Parameter]) -> None:
+        changed = self._owned(parameters)
+        if not changed:
+            return
+        self.values.update(changed)
+        self.config = self._build(self.values)
+        if self._on_change is not None:
+            self._on_change(self.config, frozenset(changed))
+
+
+def spin_forever(node: Node, executor: Executor, period: float = 0.1) -> None:
+    """
+    Spin ``executor`` until ``node``'s context shuts down, always with a finite timeout.
+
+    A finite ``timeout_sec`` keeps the EventsExecutor responsive to shutdown (ENVIRONMENT.md).
+
+    :param period: longest wait per ``spin_once`` (s).
+    """
+    while node.context.ok():
+        executor.spin_once(timeout_sec=period)
+
+
+def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
+         executor_factory: Callable[[], Executor] = SingleThreadedExecutor,
+         spin: Callable[[NodeT, Executor], None] = spin_forever) -> int:
+    """
+    Run a node: the Jazzy ``main()`` of STYLE.md 1.6, with a clean shutdown on Ctrl-C or SIGTERM.
+
+    rclpy's signal handlers turn SIGINT and SIGTERM into a context shutdown, which ends the spin
+    (``ExternalShutdownException``); a ``KeyboardInterrupt`` is caught too. The node is destroyed
+    and the context shut down whatever happens.
+
+    :param node_factory: builds the node (usually the node class itself).
+    :param args: command line (``None``: ``sys.argv``), ``--ros-args`` included.
+    :param executor_factory: builds the executor, e.g. ``rclpy.experimental.EventsExecutor``.
+    :param spin: runs ``(node, executor)`` until shutdown; default :func:`spin_forever`.
+    :return: exit status: 0, or 1 when the node refused its parameters at start-up.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_factory()
+        except (ValueError, ParameterException) as err:
+            get_logger('main').fatal(f'could not start: {err}')
+            return 1
+        executor = executor_factory()
+        executor.add_node(node)
+        spin(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

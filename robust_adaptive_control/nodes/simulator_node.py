@@ -1,0 +1,710 @@
+"""
+Simulator node: steps :class:`.ArmPlant` or :class:`.JointPlant` at a fixed rate over ROS topics.
+
+Two schedules (docs/simulator.md has the topic table, the parameters and the handshake):
+
+- ``realtime``: a paced loop in :meth:`SimulatorNode.run` steps the plant at absolute wall-clock
+  deadlines ``t0 + k dt`` with the latest valid command, doing the executor's work in between.
+- ``lockstep``: one step per received valid command; the current state is re-published while
+  the simulator waits, so a state lost at discovery is sent again.
+
+State ``k`` carries the stamp ``t_k = k dt`` (simulation time) and, as its effort, the torque
+applied over the step that ended at it (passive and failed joints 0; the disturbance is not
+included). The plant classes are the same code the headless runs (:mod:`.scenarios`) step.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from collections.abc import Callable
+from collections.abc import Mapping
+from collections.abc import Sequence
+from dataclasses import dataclass
+import gc
+from itertools import accumulate
+import math
+import os
+import sys
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
+from geometry_msgs.msg import PointStamped
+import numpy as np
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.executors import Executor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from robust_adaptive_control.dynamics import planar_arm
+from robust_adaptive_control.dynamics.arm3 import Arm3
+from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
+from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.dynamics.plant import ArmPlant
+from robust_adaptive_control.dynamics.plant import JointPlant
+from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
+from robust_adaptive_control.nodes import conversions
+from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes.params import ParamSpec
+from robust_adaptive_control.nodes.params import ValidatedParameters
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+MODELS = ('arm', 'joint')
+MODES = ('realtime', 'lockstep')
+
+# Spec 1.6 initial configuration of the default run, at full precision: IK of the tip point
+# p0 = p_d(0) + (0.05, -0.05) = (0.25, -0.05) m with q3 = pi/2 and elbow +1 for the default arm
+# (L = |l2 + l3 e^{i q3}| = 0.5 sqrt 2, beta = pi/4, gam = acos((|p0|^2 - l1^2 - L^2) / (2 l1 L)),
+# q1 = atan2(p0_y, p0_x) - atan2(L sin gam, l1 + L cos gam), q2 = gam - beta). Equal to
+# planning.kinematics.initial_configuration(default_arm(), (0.25, -0.05)); tested.
+DEFAULT_ARM_Q0 = (-2.580140987918031, 2.105483561205754, 1.5707963267948966)
+
+# QoS (docs/simulator.md explains the choices). Reliable everywhere: the lockstep handshake and
+# the recorder want every state; keep_last never blocks the writer.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+# Depth 1: only the newest command may ever be applied; a backlog is never replayed.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# rclpy's time source subscribes best effort, depth 1: compatible with a reliable writer.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+# Transient local: a late subscriber (ros2 topic echo, the recorder) gets the latest status.
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+STATUS_PERIOD = 1.0  # s of wall time between ~/status messages
+# No executor work is started closer than this to a realtime deadline (s): a callback started
+# later could delay the step (one command callback costs about 0.1-0.2 ms here).
+CALLBACK_GUARD = 2.5e-4
+STALL_WARNING = 5.0  # s of lockstep waiting before the status turns WARN and a warning is logged
+THROTTLE = 1.0  # s between repeats of the same error or warning
+
+STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'passive_joints',
+               'failed_joints', 'command', 'commands_accepted', 'commands_rejected', 'overruns',
+               'republished', 'period_error_p50_us', 'period_error_p99_us',
+               'period_error_max_us', 'scheduler')
+
+
+def parameter_table() -> list[ParamSpec]:
+    """Return the simulator's parameter table (defaults: CONTROL_SPEC.md section 4)."""
+    arm = default_arm()
+    n = arm.n
+    return [
+        ParamSpec('model', 'arm',
+                  'plant model: arm (planar arm with passive joints, CONTROL_SPEC 1 and 4.1) or '
+                  'joint (single space-manipulator joint with friction, CONTROL_SPEC 2.1 and '
+                  '4.2)', read_only=True, constraints='one of: arm, joint'),
+        ParamSpec('arm.link_lengths', list(arm.lengths),
+                  'link lengths l_i (m), each > 0; their number is the number of joints n',
+                  read_only=True),
+        ParamSpec('arm.com', list(arm.com),
+                  'distance from joint i to the centre of mass of link i, along the link (m), '
+                  'in [0, l_i]', read_only=True),
+        ParamSpec('arm.masses', list(arm.masses), 'link masses m_i (kg), each > 0',
+                  read_only=True),
+        ParamSpec('arm.inertias', list(arm.inertias),
+                  'link inertias about their centre of mass I_i (kg m^2), each > 0',
+                  read_only=True),
+        ParamSpec('arm.passive_joints', list(arm.passive),
+                  'passive (free-swinging, unactuated) joints: a bool mask with one value per '
+                  'joint, or a list of 1-based joint numbers; at least one joint stays active',
+                  read_only=True, dynamic_typing=True),
+        ParamSpec('arm.friction', [0.0] * n,
+                  'viscous friction per joint (N m s/rad), each >= 0', read_only=True),
+        ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(n)],
+                  'JointState names, one per joint, unique', read_only=True),
+        ParamSpec('arm.initial_positions', list(DEFAULT_ARM_Q0),
+                  'initial joint angles q(0) (rad), one per joint; default: CONTROL_SPEC 1.6 '
+                  '(applied at start and at each ~/reset)'),
+        ParamSpec('arm.initial_velocities', [0.0] * n,
+                  "initial joint rates q'(0) (rad/s), one per joint (applied at start and at "
+                  'each ~/reset)'),
+        ParamSpec('joint.alpha0', 0.5, 'elastic coefficient per unit inertia (1/s^2), >= 0',
+                  read_only=True),
+        ParamSpec('joint.alpha1', 0.7, 'viscous coefficient per unit inertia (1/s), >= 0',
+                  read_only=True),
+        ParamSpec('joint.beta', 70.0, 'input gain, 1/inertia (1/(kg m^2)), > 0',
+                  read_only=True),
+        ParamSpec('joint.f_v', 1.6, 'viscous friction f_v (N m s/rad), >= 0', read_only=True),
+        ParamSpec('joint.f_c', 0.5, 'Coulomb friction f_c (N m), >= 0', read_only=True),
+        ParamSpec('joint.joint_name', 'joint1', 'JointState name of the joint',
+                  read_only=True),
+        ParamSpec('joint.initial_position', 0.0,
+                  'initial joint angle (rad) (applied at start and at each ~/reset)'),
+        ParamSpec('joint.initial_velocity', 0.0,
+                  'initial joint rate (rad/s) (applied at start and at each ~/reset)'),
+        ParamSpec('rate', 1000.0, 'simulation rate (Hz); the step is dt = 1 / rate',
+                  read_only=True, range=(1.0, 10000.0)),
+        ParamSpec('mode', 'realtime',
+                  'realtime: step at wall-clock deadlines with the latest command; lockstep: '
+                  'one step per received command (deterministic)', read_only=True,
+                  constraints='one of: realtime, lockstep'),
+        ParamSpec('disturbance.enabled', False,
+                  'add the piecewise-constant random joint disturbance of CONTROL_SPEC 3 '
+                  '(applied at start and at each ~/reset)'),
+        ParamSpec('disturbance.d_max', 0.1,
+                  'disturbance bound per joint (N m); the spec uses 0.1 for the arm, 0.2 for '
+                  'the joint (applied at start and at each ~/reset)', range=(0.0, 1000.0)),
+        ParamSpec('disturbance.seed', 0,
+                  'seed of numpy.random.default_rng for the disturbance (applied at start and '
+                  'at each ~/reset)', range=(0, 2 ** 31 - 1)),
+        ParamSpec('command_timeout', 0.1,
+                  'realtime: a command is applied for at most round(command_timeout * rate) '
+                  'steps, then the effort is zero until the next valid one (s)',
+                  range=(0.001, 3600.0)),
+        ParamSpec('busy_wait', 0.001,
+                  'realtime: the last part of each period (s) is spent polling instead of '
+                  'sleeping while joint_states has a subscriber; sleeping wakes up to 1-2 ms '
+                  'late on a virtual machine, so the default polls the whole 1 ms period (one '
+                  'busy core); 0 always sleeps', range=(0.0, 1.0)),
+        ParamSpec('realtime_priority', 0,
+                  'realtime: SCHED_FIFO priority of the loop thread, 1 .. 99 (needs root or an '
+                  'rtprio limit; refused: a warning and normal priority); 0 keeps the normal '
+                  'scheduler. Use with busy_wait of about 0.3 ms: the kernel throttles a '
+                  'real-time task that keeps a CPU busy', read_only=True, range=(0, 99)),
+        ParamSpec('lockstep.republish_period', 0.1,
+                  'lockstep: re-publish the current state after this long without a step (s, '
+                  'wall time)', read_only=True, range=(0.01, 10.0)),
+        ParamSpec('publish_clock', True, 'publish the simulation time on /clock',
+                  read_only=True),
+        ParamSpec('publish_end_effector', True,
+                  'publish the tip position on end_effector (arm only)', read_only=True),
+        ParamSpec('frame_id', 'base_link', 'frame of the end_effector point (the arm base)',
+                  read_only=True),
+    ]
+
+
+def _choice(values: Mapping[str, Any], name: str, choices: Sequence[str]) -> str:
+    value = values[name]
+    if value not in choices:
+        raise ValueError(f'{name} must be one of {", ".join(choices)} (got {value!r})')
+    return value
+
+
+def passive_mask(value: Sequence[Any], n: int) -> tuple[bool, ...]:
+    """
+    Read ``arm.passive_joints``: a bool mask of n values, or 1-based numbers of passive joints.
+
+    :param value: the parameter value.
+    :param n: number of joints.
+    :return: one bool per joint, True where the joint is passive.
+    :raises ValueError: neither form, a mask of the wrong length, or a joint number out of range.
+    """
+    items = tuple(value)
+    if items and all(isinstance(v, bool) for v in items):
+        if len(items) != n:
+            raise ValueError(
+                f'arm.passive_joints has {len(items)} flags; give one per joint ({n}) or a list '
+                f'of passive joint numbers')
+        return items
+    if items and all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+        for v in items:
+            if not 1 <= v <= n:
+                raise ValueError(f'arm.passive_joints names joint {v}; joints are 1..{n}')
+        return tuple(i + 1 in items for i in range(n))
+    raise ValueError(
+        f'arm.passive_joints must be a bool mask or a list of joint numbers (got {items!r})')
+
+
+def _names(names: Sequence[str], n: int, what: str) -> tuple[str, ...]:
+    out = tuple(names)
+    if len(out) != n:
+        raise ValueError(f'{what} has {len(out)} names but the model has {n} joints')
+    if any(not name for name in out) or len(set(out)) != n:
+        raise ValueError(f'{what} must be non-empty and unique (got {list(out)})')
+    return out
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """
+    Validated simulator configuration (built from the parameters; see :func:`parameter_table`).
+
+    :param model: ``'arm'`` or ``'joint'``.
+    :param physics: real plant data.
+    :param joint_names: JointState names, one per joint.
+    :param rate: steps per second (Hz).
+    :param mode: ``'realtime'`` or ``'lockstep'``.
+    :param initial_positions: q(0) (rad), one per joint.
+    :param initial_velocities: q'(0) (rad/s), one per joint.
+    :param d_max: disturbance bound (N m) when enabled, else None.
+    :param seed: disturbance seed.
+    :param command_timeout: realtime hold limit of a command (s).
+    :param busy_wait: polled part of each realtime period (s).
+    :param realtime_priority: SCHED_FIFO priority of the realtime loop, 0 for none.
+    :param republish_period: lockstep re-publish period (s).
+    :param publish_clock: publish /clock.
+    :param publish_end_effector: publish end_effector (arm only).
+    :param frame_id: frame of the end_effector point.
+    """
+
+    model: str
+    physics: PlanarArmParams | SpaceJointParams
+    joint_names: tuple[str, ...]
+    rate: float
+    mode: str
+    initial_positions: tuple[float, ...]
+    initial_velocities: tuple[float, ...]
+    d_max: float | None
+    seed: int
+    command_timeout: float
+    busy_wait: float
+    realtime_priority: int
+    republish_period: float
+    publish_clock: bool
+    publish_end_effector: bool
+    frame_id: str
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> SimulatorConfig:
+        """
+        Build and check the configuration, plant included, from parameter values.
+
+        :param values: name -> value for every row of :func:`parameter_table`.
+        :raises ValueError: with the sentence of the first problem found.
+        """
+        model = _choice(values, 'model', MODELS)
+        rate = float(values['rate'])
+        if not math.isfinite(rate) or rate <= 0.0:
+            raise ValueError(f'rate must be a positive number of steps per second (got {rate})')
+        if model == 'arm':
+            physics, names, q0, qd0 = _arm_parts(values)
+        else:
+            physics, names, q0, qd0 = _joint_parts(values)
+        config = cls(
+            model=model, physics=physics, joint_names=names, rate=rate,
+            mode=_choice(values, 'mode', MODES), initial_positions=q0, initial_velocities=qd0,
+            d_max=float(values['disturbance.d_max']) if values['disturbance.enabled'] else None,
+            seed=int(values['disturbance.seed']),
+            command_timeout=float(values['command_timeout']),
+            busy_wait=float(values['busy_wait']),
+            realtime_priority=int(values['realtime_priority']),
+            republish_period=float(values['lockstep.republish_period']),
+            publish_clock=bool(values['publish_clock']),
+            publish_end_effector=bool(values['publish_end_effector']) and model == 'arm',
+            frame_id=str(values['frame_id']))
+        config.make_plant()
+        return config
+
+    @property
+    def dt(self) -> float:
+        """Step (s)."""
+        return 1.0 / self.rate
+
+    @property
+    def hold_steps(self) -> int:
+        """Steps a realtime command is applied for before it times out (at least 1)."""
+        return max(1, round(self.command_timeout * self.rate))
+
+    def make_plant(self) -> ArmPlant | JointPlant:
+        """Build the plant at its initial state; raises ``ValueError`` like the plant does."""
+        n = len(self.joint_names)
+        disturbance = (None if self.d_max is None
+                       else PiecewiseConstantDisturbance(n, self.d_max, self.seed))
+        if isinstance(self.physics, PlanarArmParams):
+            return ArmPlant(self.physics, self.initial_positions, self.initial_velocities,
+                            dt=self.dt, disturbance=disturbance)
+        return JointPlant(self.physics, self.initial_positions[0], self.initial_velocities[0],
+                          dt=self.dt, disturbance=disturbance)
+
+
+def _arm_parts(values: Mapping[str, Any]) -> tuple[PlanarArmParams, tuple[str, ...],
+                                                   tuple[float, ...], tuple[float, ...]]:
+    n = len(values['arm.link_lengths'])
+    physics = PlanarArmParams(
+        lengths=values['arm.link_lengths'], com=values['arm.com'], masses=values['arm.masses'],
+        inertias=values['arm.inertias'], passive=passive_mask(values['arm.passive_joints'], n),
+        friction=values['arm.friction'])
+    return (physics, _names(values['arm.joint_names'], n, 'arm.joint_names'),
+            tuple(values['arm.initial_positions']), tuple(values['arm.initial_velocities']))
+
+
+def _joint_parts(values: Mapping[str, Any]) -> tuple[SpaceJointParams, tuple[str, ...],
+                                                     tuple[float, ...], tuple[float, ...]]:
+    physics = SpaceJointParams(
+        alpha0=values['joint.alpha0'], alpha1=values['joint.alpha1'],
+        beta=values['joint.beta'], f_v=values['joint.f_v'], f_c=values['joint.f_c'])
+    return (physics, _names((values['joint.joint_name'],), 1, 'joint.joint_name'),
+            (float(values['joint.initial_position']),),
+            (float(values['joint.initial_velocity']),))
+
+
+def tip_function(arm: PlanarArmParams) -> Callable[[Sequence[float]], tuple[float, float]]:
+    """Return q (rad) -> tip position p (m): the plain-float closed form for 3 links."""
+    if arm.n == 3:
+        arm3 = Arm3(arm)
+        return lambda q: arm3.tip(q[0], q[1], q[2])
+    return lambda q: tuple(float(v) for v in planar_arm.forward_kinematics(arm, np.asarray(q)))
+
+
+def command_problem(values: Sequence[float], names: Sequence[str]) -> str | None:
+    """
+    Check one ``effort_commands`` message against the active joints.
+
+    :param values: the message data (N m).
+    :param names: names of the joints that take a command, in order.
+    :return: None when valid, else the sentence saying what is wrong.
+    """
+    if len(values) != len(names):
+        return (f'effort_commands has {len(values)} values; expected {len(names)} (one per '
+                f'active joint: {", ".join(names)})')
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            return (f'effort_commands[{i}] ({names[i]}) is {v}; every effort must be a finite '
+                    f'torque in N m')
+    return None
+
+
+class PeriodErrors:
+    """
+    Histogram of realtime period errors ``|period - dt|``: O(1) per step, percentiles on demand.
+
+    Bins are 1 us wide below 1 ms and 100 us wide from 1 ms to 100 ms; larger errors share the
+    last bin; the maximum is kept exactly. A percentile is reported as its bin's upper edge.
+    """
+
+    _FINE = 1000
+    _BINS = 2000
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget every sample."""
+        self.counts = [0] * self._BINS
+        self.count = 0
+        self.max = 0.0
+
+    def add(self, error: float) -> None:
+        """Count one period error (s, >= 0)."""
+        us = error * 1e6
+        i = int(us) if us < self._FINE else min(self._FINE + int((us - self._FINE) / 100.0),
+                                                 self._BINS - 1)
+        self.counts[i] += 1
+        self.count += 1
+        if error > self.max:
+            self.max = error
+
+    def percentile(self, p: float) -> float:
+        """Return the ``p``-th percentile (0 < p <= 100) of the errors (s); 0 without samples."""
+        if self.count == 0:
+            return 0.0
+        i = bisect_left(list(accumulate(self.counts)), math.ceil(p / 100.0 * self.count))
+        edge_us = i + 1 if i < self._FINE else self._FINE + (i - self._FINE + 1) * 100
+        return min(edge_us * 1e-6, self.max)
+
+
+class SimulatorNode(Node):
+    """
+    The ``simulator`` node (topics, parameters and the lockstep handshake: docs/simulator.md).
+
+    Realtime stepping happens in :meth:`run`; a plain executor spin only serves callbacks
+    (commands, ``~/reset``, parameters, status and, in lockstep, the whole simulation).
+
+    :param kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``,
+        ``cli_args``, ...).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('simulator', **kwargs)
+        self.parameters = ValidatedParameters(
+            self, parameter_table(), SimulatorConfig.from_parameters, self._on_parameters)
+        config = self.parameters.config
+        self._lockstep = config.mode == 'lockstep'
+        self._dt = config.dt
+        self._ns_per_step = conversions.NS_PER_S / config.rate
+        self._plant = config.make_plant()
+        self._tip = tip_function(config.physics) if config.publish_end_effector else None
+        self._actuated_names = tuple(config.joint_names[i] for i in self._plant.actuated)
+        self._zero_command = (0.0,) * len(self._actuated_names)
+        self._hold_steps = config.hold_steps
+        self._init_counters()
+        self._init_messages(config)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command,
+                                 COMMAND_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_timer(STATUS_PERIOD, self.publish_status, clock=steady)
+        if self._lockstep:
+            self.create_timer(config.republish_period, self._republish, clock=steady)
+            self._publish_state()
+        self.publish_status()
+        self.get_logger().info(
+            f'{config.model} model, {config.mode} at {config.rate:g} Hz; commands for '
+            f'{", ".join(self._actuated_names)}')
+
+    def _init_counters(self) -> None:
+        self._command: tuple[float, ...] | None = None
+        self._command_step = 0
+        self._timed_out = False
+        self.accepted = 0
+        self.rejected = 0
+        self.overruns = 0
+        self._overruns_reported = 0
+        self.republished = 0
+        self.period_errors = PeriodErrors()
+        self._last_step_time: float | None = None
+        self._listened = False
+        self._scheduler = 'normal'
+        self._last_publish = time.monotonic()
+        self._t0 = time.perf_counter()
+        self._k0 = 0
+
+    def _init_messages(self, config: SimulatorConfig) -> None:
+        self._state_msg = conversions.joint_state_message(config.joint_names)
+        self._state_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
+        self._clock_msg = conversions.clock_message()
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+                           if config.publish_clock else None)
+        self._tip_msg = conversions.point_stamped_message(config.frame_id)
+        self._tip_pub = (self.create_publisher(PointStamped, 'end_effector', STATE_QOS)
+                         if self._tip is not None else None)
+        self._status_msg = DiagnosticStatus(
+            name=self.get_fully_qualified_name(), hardware_id=f'{config.model} simulator',
+            values=[KeyValue(key=key) for key in STATUS_KEYS])
+        self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', STATUS_QOS)
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        values = msg.data
+        problem = command_problem(values, self._actuated_names)
+        if problem is not None:
+            self.rejected += 1
+            self.get_logger().error(problem, throttle_duration_sec=THROTTLE)
+            return
+        self.accepted += 1
+        if self._lockstep:
+            self._advance(tuple(values))
+        else:
+            self._command = tuple(values)
+            self._command_step = self._plant.k
+            self._timed_out = False
+
+    def _held_command(self) -> tuple[float, ...]:
+        """Realtime: the latest valid command, or zeros once it is older than the timeout."""
+        if self._command is not None and self._plant.k - self._command_step < self._hold_steps:
+            return self._command
+        if self._command is not None and not self._timed_out:
+            self._timed_out = True
+            self.get_logger().warning(
+                f'no valid effort_commands for {self.parameters.config.command_timeout:g} s; '
+                f'applying zero effort until the next one', throttle_duration_sec=THROTTLE)
+        return self._zero_command
+
+    def _advance(self, command: Sequence[float]) -> None:
+        self._plant.step(command)
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        plant = self._plant
+        stamp = round(plant.k * self._ns_per_step)
+        positions = plant.positions
+        conversions.fill_joint_state(self._state_msg, stamp, positions, plant.velocities,
+                                     plant.applied)
+        self._state_pub.publish(self._state_msg)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(conversions.fill_clock(self._clock_msg, stamp))
+        if self._tip_pub is not None:
+            x, y = self._tip(positions)
+            self._tip_pub.publish(conversions.fill_point_stamped(self._tip_msg, stamp, x, y))
+        self._last_publish = time.monotonic()
+
+    def _republish(self) -> None:
+        waited = time.monotonic() - self._last_publish
+        if waited < 0.5 * self.parameters.config.republish_period:
+            return
+        self._state_pub.publish(self._state_msg)
+        self.republished += 1
+        if self._stalled():
+            self.get_logger().warning(
+                f'lockstep: no effort_commands answer to the state at t = {self._plant.t:.6f} s '
+                f'(step {self._plant.k}) yet; it is re-published every '
+                f'{self.parameters.config.republish_period:g} s', throttle_duration_sec=10.0)
+
+    def _stalled(self) -> bool:
+        # _last_publish is only moved by _publish_state (a new state), not by re-publishing.
+        return self._lockstep and time.monotonic() - self._last_publish > STALL_WARNING
+
+    def run(self, executor: Executor, until: Callable[[], bool] | None = None) -> None:
+        """
+        Run the simulation with ``executor`` (which must hold this node) until shutdown.
+
+        Realtime: the paced loop (state 0 at once, then one step per deadline). Lockstep:
+        spin the executor; the callbacks do the stepping.
+
+        :param executor: executor to serve the callbacks with (any kind).
+        :param until: optional stop condition, checked once per step (realtime) or per
+            executor wake-up (lockstep).
+        """
+        done = until if until is not None else (lambda: False)
+        if self._lockstep:
+            while self.context.ok() and not done():
+                executor.spin_once(timeout_sec=0.1)
+            return
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        scheduler = os.sched_getscheduler(0), os.sched_getparam(0)
+        try:
+            self._raise_priority()
+            self._anchor()
+            while self.context.ok() and not done():
+                self._realtime_step(executor)
+        finally:
+            os.sched_setscheduler(0, *scheduler)
+            self._scheduler = 'normal'
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+
+    def _raise_priority(self) -> None:
+        priority = self.parameters.config.realtime_priority
+        if priority == 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as err:
+            self.get_logger().warning(
+                f'realtime_priority {priority}: SCHED_FIFO refused ({err}); the loop runs at '
+                f'normal priority')
+            return
+        self._scheduler = f'SCHED_FIFO {priority}'
+        self.get_logger().info(f'realtime loop at SCHED_FIFO priority {priority}')
+        if self.parameters.config.busy_wait > 0.5 * self._dt:
+            self.get_logger().warning(
+                'busy_wait polls more than half of each period at real-time priority; the '
+                'kernel throttles such a task (kernel.sched_rt_runtime_us) with stalls of '
+                'tens of ms: set busy_wait to about 0.0003 s')
+
+    def _anchor(self) -> None:
+        """Restart the wall-clock schedule: the current state is due now and published."""
+        self._t0 = time.perf_counter()
+        self._k0 = self._plant.k
+        self._last_step_time = None
+        self._listened = self._state_pub.get_subscription_count() > 0
+        self._publish_state()
+
+    def _deadline(self) -> float:
+        return self._t0 + (self._plant.k + 1 - self._k0) * self._dt
+
+    def _realtime_step(self, executor: Executor) -> None:
+        clock = time.perf_counter
+        guard = min(CALLBACK_GUARD, 0.25 * self._dt)
+        served = False
+        while True:
+            # Re-read the deadline: a ~/reset inside spin_once moves the schedule.
+            remaining = self._deadline() - clock()
+            # Serve the executor at least once per step, even when late, or it would starve.
+            if remaining <= guard and served:
+                break
+            wait = remaining - max(self._busy_wait(), guard)
+            executor.spin_once(timeout_sec=max(0.0, wait))
+            served = True
+        deadline = self._deadline()
+        while clock() < deadline:
+            pass
+        now = clock()
+        if now - deadline >= self._dt:
+            self._skip(now - deadline)
+        self._advance(self._held_command())
+        if self._last_step_time is not None:
+            self.period_errors.add(abs(now - self._last_step_time - self._dt))
+        self._last_step_time = now
+        if self._plant.k % 1000 == 0:
+            gc.collect(1)
+
+    def _busy_wait(self) -> float:
+        # Jitter only matters to a listener: with no joint_states subscriber (checked with each
+        # status), sleep instead of polling, so an unattended simulator leaves the CPU alone.
+        return self.parameters.config.busy_wait if self._listened else 0.0
+
+    def _skip(self, late: float) -> None:
+        """More than a period late: move the schedule by whole periods instead of bursting."""
+        missed = int(late / self._dt)
+        self.overruns += missed
+        self._t0 += missed * self._dt
+        self.get_logger().warning(
+            f'realtime loop {late * 1e3:.2f} ms late: skipped {missed} period(s) '
+            f'({self.overruns} in all); simulation time now lags wall time',
+            throttle_duration_sec=THROTTLE)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._plant = self.parameters.config.make_plant()
+        self._command = None
+        self._timed_out = False
+        self.period_errors.clear()
+        self._anchor()
+        self.publish_status()
+        response.success = True
+        response.message = ('reset to the initial state at t = 0'
+                            + ('; waiting for the command of step 0' if self._lockstep else ''))
+        return response
+
+    def _on_parameters(self, config: SimulatorConfig, changed: frozenset[str]) -> None:
+        self._hold_steps = config.hold_steps
+        later = sorted(name for name in changed if name.startswith(('arm.', 'joint.',
+                                                                    'disturbance.')))
+        if later:
+            self.get_logger().info(f'{", ".join(later)} will apply at the next ~/reset')
+
+    def _command_state(self) -> str:
+        if self._lockstep:
+            return 'stalled' if self._stalled() else 'lockstep'
+        if self._command is None:
+            return 'none'
+        return 'timed_out' if self._timed_out else 'fresh'
+
+    def publish_status(self) -> None:
+        """Publish ``~/status`` now (also done every STATUS_PERIOD s and at each reset)."""
+        config, plant = self.parameters.config, self._plant
+        names = config.joint_names
+        working = plant.working
+        state = self._command_state()
+        warn = state in ('stalled', 'timed_out') or self.overruns > self._overruns_reported
+        self._overruns_reported = self.overruns
+        values = {
+            'model': config.model, 'mode': config.mode, 'rate': f'{config.rate:g}',
+            'step': str(plant.k), 'sim_time': f'{plant.t:.9f}',
+            'active_joints': ','.join(n for n, w in zip(names, working, strict=True) if w),
+            'passive_joints': ','.join(names[i] for i in range(len(names))
+                                       if i not in plant.actuated),
+            'failed_joints': ','.join(names[i] for i in plant.actuated if not working[i]),
+            'command': state, 'commands_accepted': str(self.accepted),
+            'commands_rejected': str(self.rejected), 'overruns': str(self.overruns),
+            'republished': str(self.republished),
+            'period_error_p50_us': f'{self.period_errors.percentile(50.0) * 1e6:.0f}',
+            'period_error_p99_us': f'{self.period_errors.percentile(99.0) * 1e6:.0f}',
+            'period_error_max_us': f'{self.period_errors.max * 1e6:.0f}',
+            'scheduler': self._scheduler,
+        }
+        self._listened = self._state_pub.get_subscription_count() > 0
+        msg = self._status_msg
+        msg.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
+        msg.message = f'{config.mode} {config.model}, t = {plant.t:.3f} s, command {state}'
+        for item in msg.values:
+            item.value = values[item.key]
+        self._status_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run robust_adaptive_control simulator``."""
+    return params.main(SimulatorNode, args, executor_factory=EventsExecutor,
+                       spin=SimulatorNode.run)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

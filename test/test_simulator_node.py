@@ -1,0 +1,488 @@
+"""
+Tests of the simulator node on real rclpy nodes over DDS.
+
+Covered: lockstep determinism, realtime rate, command validation and timeout, parameters,
+reset, status, and the process entry point.
+
+The node under test and a probe node (the controller's stand-in) share one executor. The probe
+follows the lockstep contract of docs/simulator.md: one command per new state stamp.
+"""
+
+from math import acos
+from math import atan2
+from math import cos
+from math import pi
+from math import sin
+from math import sqrt
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from robust_adaptive_control.dynamics.arm3 import Arm3
+from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
+from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.plant import ArmPlant
+from robust_adaptive_control.dynamics.plant import JointPlant
+from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
+from robust_adaptive_control.nodes import conversions
+from robust_adaptive_control.nodes import simulator_node
+from robust_adaptive_control.nodes.params import plain
+from robust_adaptive_control.nodes.simulator_node import COMMAND_QOS
+from robust_adaptive_control.nodes.simulator_node import DEFAULT_ARM_Q0
+from robust_adaptive_control.nodes.simulator_node import PeriodErrors
+from robust_adaptive_control.nodes.simulator_node import SimulatorConfig
+from robust_adaptive_control.nodes.simulator_node import SimulatorNode
+from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
+from robust_adaptive_control.planning.kinematics import initial_configuration
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+import yaml
+
+MS = 1_000_000  # ns per step at the default 1 kHz
+PROBE_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+BAD = ((1.0,), (float('nan'), 1.0), (float('inf'), 0.0))  # wrong length, NaN, Inf
+
+
+def arm_command(k):
+    """Deterministic, varying torques (N m) for step k of the arm."""
+    return (0.8 * sin(0.05 * k), -0.5 + 0.01 * k)
+
+
+def joint_command(k):
+    """Deterministic torque (N m) for step k of the joint, through a velocity reversal."""
+    return (0.6 * cos(0.1 * k),)
+
+
+class Probe(Node):
+    """
+    Controller stand-in: records every message and answers each new state stamp once.
+
+    :param policy: step k -> command values, or None to send nothing.
+    :param limit: number of commands to send at most.
+    """
+
+    def __init__(self, policy=None, limit=0, **kwargs):
+        super().__init__('probe', **kwargs)
+        self.policy, self.limit = policy, limit
+        self.states, self.clocks, self.tips, self.status = [], [], [], None
+        self.sent = 0
+        self._last_answered = None
+        self.publisher = self.create_publisher(Float64MultiArray, 'effort_commands', COMMAND_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_state, PROBE_QOS)
+        self.create_subscription(Clock, '/clock', self.clocks.append, PROBE_QOS)
+        self.create_subscription(PointStamped, 'end_effector', self.tips.append, PROBE_QOS)
+        self.create_subscription(DiagnosticStatus, 'simulator/status', self._on_status,
+                                 STATUS_QOS)
+
+    def _on_state(self, msg):
+        stamp, q, qd, tau = conversions.joint_state_values(msg)
+        self.states.append((stamp, q, qd, tau))
+        if self.policy is not None and stamp != self._last_answered and self.sent < self.limit:
+            self._last_answered = stamp
+            self.send(self.policy(stamp // MS))
+
+    def _on_status(self, msg):
+        self.status = {kv.key: kv.value for kv in msg.values}
+        self.status['level'] = msg.level
+
+    def send(self, values):
+        msg = Float64MultiArray()
+        msg.data = [float(v) for v in values]
+        self.publisher.publish(msg)
+        self.sent += 1
+
+    def distinct(self):
+        """First message of each stamp, in stamp order: stamp -> (q, qd, tau)."""
+        out = {}
+        for stamp, q, qd, tau in self.states:
+            out.setdefault(stamp, (q, qd, tau))
+        return dict(sorted(out.items()))
+
+
+def connected(sim, probe):
+    """Both directions matched (commands and states), so no first message is lost."""
+    return (probe.publisher.get_subscription_count() > 0
+            and sim.count_publishers('effort_commands') > 0
+            and probe.count_publishers('joint_states') > 0)
+
+
+def make_pair(make_node, executor, spin, overrides, policy=None, limit=0):
+    """Start the probe first, then the simulator, and wait until they are connected."""
+    probe = make_node(Probe, policy=None, limit=limit)
+    sim = make_node(SimulatorNode, parameter_overrides=[
+        Parameter(name, value=value) for name, value in overrides.items()])
+    spin(executor, lambda: connected(sim, probe), 10.0, 'probe and simulator connected')
+    probe.policy = policy
+    return sim, probe
+
+
+def headless(plant, command, steps):
+    """Integrate the plant class directly: stamp -> (q, qd, applied) for k = 0 .. steps."""
+    out = {0: (plant.positions, plant.velocities, plant.applied)}
+    for k in range(steps):
+        plant.step(command(k))
+        out[(k + 1) * MS] = (plant.positions, plant.velocities, plant.applied)
+    return out
+
+
+def assert_same_run(got, expected, tol=1e-12):
+    assert list(got) == list(expected)
+    for stamp, (q, qd, tau) in expected.items():
+        gq, gqd, gtau = got[stamp]
+        assert gq == pytest.approx(q, abs=tol, rel=0.0), stamp
+        assert gqd == pytest.approx(qd, abs=tol, rel=0.0), stamp
+        assert gtau == pytest.approx(tau, abs=tol, rel=0.0), stamp
+
+
+def run_lockstep(executor, spin, probe, steps):
+    spin(executor, lambda: len(probe.distinct()) >= steps + 1, 30.0, f'{steps + 1} states')
+    # Give a wrong implementation the chance to publish more than it should.
+    end = time.monotonic() + 0.3
+    spin(executor, lambda: time.monotonic() > end, 5.0)
+    return probe.distinct()
+
+
+def test_default_initial_state_is_spec_1_6():
+    # Independent derivation of spec 1.6 for the default arm: p0 = (0.2, 0) + (0.05, -0.05).
+    l1 = l2 = l3 = 0.5
+    px, py, q3 = 0.25, -0.05, pi / 2
+    big_l = sqrt((l2 + l3 * cos(q3)) ** 2 + (l3 * sin(q3)) ** 2)
+    beta = atan2(l3 * sin(q3), l2 + l3 * cos(q3))
+    gam = acos((px * px + py * py - l1 * l1 - big_l * big_l) / (2.0 * l1 * big_l))
+    q1 = atan2(py, px) - atan2(big_l * sin(gam), l1 + big_l * cos(gam))
+    assert DEFAULT_ARM_Q0 == pytest.approx((q1, gam - beta, q3), abs=1e-15)
+    assert DEFAULT_ARM_Q0 == pytest.approx(
+        initial_configuration(default_arm(), (px, py)), abs=1e-15)
+    assert Arm3(default_arm()).tip(*DEFAULT_ARM_Q0) == pytest.approx((px, py), abs=1e-15)
+
+
+@pytest.mark.ros
+def test_lockstep_arm_matches_the_plant_class(make_node, executor, spin):
+    steps = 40
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'}, arm_command, steps)
+    got = run_lockstep(executor, spin, probe, steps)
+    expected = headless(ArmPlant(default_arm(), DEFAULT_ARM_Q0), arm_command, steps)
+    assert_same_run(got, expected)
+    assert all(tau[2] == 0.0 for _, _, tau in got.values())  # passive joint 3
+    assert sim.accepted == steps and sim.rejected == 0
+
+
+@pytest.mark.ros
+def test_lockstep_joint_matches_the_plant_class(make_node, executor, spin):
+    steps = 30
+    overrides = {'mode': 'lockstep', 'model': 'joint', 'joint.initial_velocity': 0.05}
+    sim, probe = make_pair(make_node, executor, spin, overrides, joint_command, steps)
+    got = run_lockstep(executor, spin, probe, steps)
+    expected = headless(JointPlant(SpaceJointParams(), 0.0, 0.05), joint_command, steps)
+    assert_same_run(got, expected)
+
+
+@pytest.mark.ros
+def test_lockstep_disturbance_matches_the_plant_class(make_node, executor, spin):
+    steps = 25
+    overrides = {'mode': 'lockstep', 'disturbance.enabled': True, 'disturbance.d_max': 0.3,
+                 'disturbance.seed': 7}
+    _, probe = make_pair(make_node, executor, spin, overrides, arm_command, steps)
+    got = run_lockstep(executor, spin, probe, steps)
+    plant = ArmPlant(default_arm(), DEFAULT_ARM_Q0,
+                     disturbance=PiecewiseConstantDisturbance(3, 0.3, 7))
+    assert_same_run(got, headless(plant, arm_command, steps))
+    undisturbed = headless(ArmPlant(default_arm(), DEFAULT_ARM_Q0), arm_command, steps)
+    assert got[steps * MS][0] != pytest.approx(undisturbed[steps * MS][0], abs=1e-9)
+
+
+@pytest.mark.ros
+def test_lockstep_republishes_the_waiting_state(make_node, executor, spin):
+    _, probe = make_pair(make_node, executor, spin,
+                         {'mode': 'lockstep', 'lockstep.republish_period': 0.02})
+    spin(executor, lambda: len(probe.states) >= 4, 10.0, 'the state re-published')
+    assert {stamp for stamp, *_ in probe.states} == {0}
+    assert len(set(probe.states)) == 1
+
+
+@pytest.mark.ros
+def test_lockstep_ignores_malformed_commands(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin,
+                           {'mode': 'lockstep', 'lockstep.republish_period': 0.02})
+    spin(executor, lambda: len(probe.states) >= 1, 10.0, 'state 0')
+    probe.send((1.0, -0.5))
+    spin(executor, lambda: 1 * MS in probe.distinct(), 10.0, 'state 1')
+    # One at a time: the command queue keeps only the newest message (depth 1).
+    for i, bad in enumerate(((1.0, 2.0, 3.0), (float('nan'), 0.0), (0.0, float('inf')), ())):
+        probe.send(bad)
+        spin(executor, lambda i=i: sim.rejected == i + 1, 10.0, f'rejection {i + 1}')
+    count = len(probe.states)
+    spin(executor, lambda: len(probe.states) >= count + 3, 10.0, 'still publishing')
+    assert set(probe.distinct()) == {0, MS}  # nothing malformed advanced the simulation
+    assert probe.states[-1][3] == (1.0, -0.5, 0.0)  # effort: the last valid command
+    probe.send((0.25, 0.0))
+    spin(executor, lambda: 2 * MS in probe.distinct(), 10.0, 'state 2')
+    assert probe.distinct()[2 * MS][2] == (0.25, 0.0, 0.0)
+
+
+def test_command_problem_sentences():
+    names = ('joint1', 'joint2')
+    assert simulator_node.command_problem((1.0, 2.0), names) is None
+    assert simulator_node.command_problem((1.0, 2.0, 3.0), names) == (
+        'effort_commands has 3 values; expected 2 (one per active joint: joint1, joint2)')
+    assert simulator_node.command_problem((0.0, float('nan')), names) == (
+        'effort_commands[1] (joint2) is nan; every effort must be a finite torque in N m')
+    assert 'is -inf' in simulator_node.command_problem((float('-inf'), 0.0), names)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('busy_wait', [0.001, 0.0])  # polling the whole period, or sleeping
+def test_realtime_publishes_every_step_at_its_stamp(make_node, executor, spin, busy_wait):
+    sim, probe = make_pair(make_node, executor, spin,
+                           {'mode': 'realtime', 'busy_wait': busy_wait})
+    sim.run(executor, until=lambda: len(probe.states) >= 300)
+    stamps = [stamp for stamp, *_ in probe.states]
+    assert stamps[0] == 0
+    assert all(b - a == MS for a, b in zip(stamps, stamps[1:], strict=False))
+    clock = [conversions.time_to_ns(msg.clock) for msg in probe.clocks]
+    assert clock == stamps[:len(clock)]
+    arm = Arm3(default_arm())
+    for tip, (stamp, q, _, _) in zip(probe.tips, probe.states, strict=False):
+        got = conversions.point_stamped_values(tip)
+        assert got[0] == stamp
+        assert got[1:3] == pytest.approx(arm.tip(*q), abs=1e-15)
+    assert probe.tips[0].header.frame_id == 'base_link'
+
+
+def _fifo_permitted():
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, *before)
+    return True
+
+
+@pytest.mark.ros
+def test_realtime_priority_is_applied_and_restored(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, {
+        'mode': 'realtime', 'realtime_priority': 10, 'busy_wait': 0.0003})
+    policy = os.sched_getscheduler(0)
+    seen = set()
+    sim.run(executor, until=lambda: seen.add(os.sched_getscheduler(0)) or len(probe.states) > 50)
+    # Without the privilege the node warns and keeps the normal scheduler: it still runs.
+    assert seen == ({os.SCHED_FIFO} if _fifo_permitted() else {policy})
+    assert os.sched_getscheduler(0) == policy
+    stamps = [stamp for stamp, *_ in probe.states]
+    assert stamps == list(range(0, stamps[-1] + 1, MS))
+
+
+@pytest.mark.ros
+def test_realtime_holds_the_last_valid_command_until_the_timeout(make_node, executor, spin):
+    # Hold = round(command_timeout * rate) = 600 steps; the malformed commands arrive within
+    # a few steps, far inside it, and must change nothing.
+    sim, probe = make_pair(make_node, executor, spin,
+                           {'mode': 'realtime', 'command_timeout': 0.6})
+    valid = (0.3, -0.2)
+    hold = 600
+    marks = {}
+
+    def until():
+        if not probe.sent and probe.states:
+            probe.send(valid)
+        if 'first' not in marks:
+            applied = [s for s, _, _, tau in probe.states if tau == valid + (0.0,)]
+            if applied:
+                marks['first'] = applied[0]
+        # One malformed command per rejection (the command queue keeps only the newest).
+        if 'first' in marks and sim.rejected < 3 and probe.sent == sim.rejected + 1:
+            probe.send(BAD[sim.rejected])
+        if sim.rejected == 3 and 'rejected_at' not in marks:
+            marks['rejected_at'] = probe.states[-1][0]
+        return 'first' in marks and probe.states[-1][0] > marks['first'] + (hold + 50) * MS
+
+    sim.run(executor, until=until)
+    first = marks['first'] // MS
+    assert marks['rejected_at'] // MS < first + hold
+    for stamp, _, _, tau in probe.states:
+        k = stamp // MS
+        if k >= first:
+            expected = valid + (0.0,) if k < first + hold else (0.0, 0.0, 0.0)
+            assert tau == expected, k
+    assert sim.accepted == 1 and sim.rejected == 3
+
+
+@pytest.mark.ros
+def test_invalid_settings_are_refused_through_the_parameter_service(make_node, executor,
+                                                                    spin):
+    sim, _ = make_pair(make_node, executor, spin, {'mode': 'lockstep'})
+    client = AsyncParameterClient(make_node(Node, 'param_client'), 'simulator')
+    spin(executor, client.services_are_ready, 10.0, 'simulator parameter services')
+
+    def set_one(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        spin(executor, future.done, 10.0, f'answer to setting {name}')
+        return future.result().results[0]
+
+    assert 'read-only' in set_one('model', 'joint').reason
+    assert 'read-only' in set_one('rate', 0.0).reason
+    refused = set_one('arm.initial_positions', [0.0, 0.0])
+    assert not refused.successful
+    assert refused.reason == 'initial positions needs 3 values (got 2)'
+    assert 'out of range' in set_one('command_timeout', 0.0).reason
+    assert sim.get_parameter('command_timeout').value == 0.1
+    assert set_one('command_timeout', 0.25).successful
+    assert sim.parameters.config.hold_steps == 250
+
+
+@pytest.mark.parametrize(('overrides', 'match'), [
+    ({'model': 'crane'}, "model must be one of arm, joint (got 'crane')"),
+    ({'mode': 'fast'}, "mode must be one of realtime, lockstep (got 'fast')"),
+    # kappa = m3 lc3 l3 / (I3 + m3 lc3^2) = 1 for I3 = m3 lc3 (l3 - lc3) = 0.03125 kg m^2.
+    ({'arm.inertias': [0.02, 0.02, 0.03125]}, 'centre of percussion'),
+    ({'arm.passive_joints': [True, True, True]}, 'at least one joint must be active'),
+    ({'arm.passive_joints': [4]}, 'arm.passive_joints names joint 4; joints are 1..3'),
+    ({'arm.passive_joints': [True, False]}, 'arm.passive_joints has 2 flags'),
+    ({'arm.joint_names': ['a', 'a', 'b']}, 'must be non-empty and unique'),
+    ({'arm.masses': [1.0, -0.8, 0.5]}, 'link 2 mass must be positive'),
+    ({'joint.initial_position': float('nan'), 'model': 'joint'}, 'must be a finite number'),
+    ({'joint.beta': 0.0, 'model': 'joint'}, 'beta (1/inertia) must be positive'),
+])
+def test_invalid_configurations_fail_at_start_up(make_node, overrides, match):
+    with pytest.raises(ValueError) as err:
+        make_node(SimulatorNode, parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items()])
+    assert match in str(err.value)
+
+
+def test_out_of_range_rate_fails_at_start_up(make_node):
+    with pytest.raises(InvalidParameterValueException):
+        make_node(SimulatorNode, parameter_overrides=[Parameter('rate', value=0.0)])
+
+
+def test_configuration_helpers():
+    assert simulator_node.passive_mask([3], 3) == (False, False, True)
+    assert simulator_node.passive_mask((False, True, False), 3) == (False, True, False)
+    with pytest.raises(ValueError, match='bool mask or a list of joint numbers'):
+        simulator_node.passive_mask(['3'], 3)
+    values = {row.name: row.default for row in simulator_node.parameter_table()}
+    config = SimulatorConfig.from_parameters(values)
+    assert config.dt == 1e-3 and config.hold_steps == 100 and config.d_max is None
+    assert config.physics == default_arm()
+
+
+@pytest.mark.ros
+def test_passive_joints_given_by_number(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin,
+                           {'mode': 'lockstep', 'arm.passive_joints': [2]})
+    spin(executor, lambda: probe.status is not None and probe.states, 10.0, 'status')
+    assert probe.status['active_joints'] == 'joint1,joint3'
+    assert probe.status['passive_joints'] == 'joint2'
+    probe.send((0.5, 0.7))
+    spin(executor, lambda: MS in probe.distinct(), 10.0, 'state 1')
+    assert probe.distinct()[MS][2] == (0.5, 0.0, 0.7)
+
+
+@pytest.mark.ros
+def test_reset_restores_the_initial_state(make_node, executor, spin):
+    steps = 5
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'}, arm_command, 100)
+    spin(executor, lambda: len(probe.distinct()) > steps, 10.0, f'{steps + 1} states')
+    probe.limit = probe.sent  # stop answering while the reset is under way
+    new_q0 = [0.1, 0.2, 0.3]
+    (result,) = sim.set_parameters([Parameter('arm.initial_positions', value=new_q0)])
+    assert result.successful
+    client = make_node(Node, 'reset_client').create_client(Trigger, 'simulator/reset')
+    spin(executor, client.service_is_ready, 10.0, 'reset service')
+    future = client.call_async(Trigger.Request())
+    spin(executor, future.done, 10.0, 'reset answer')
+    assert future.result().success
+    spin(executor, lambda: probe.states[-1][0] == 0, 10.0, 'state 0 again')
+    assert probe.states[-1][1:] == (tuple(new_q0), (0.0,) * 3, (0.0,) * 3)
+    start = len(probe.states)
+    probe.limit = probe.sent + 1
+    spin(executor, lambda: any(s == MS for s, *_ in probe.states[start:]), 10.0, 'state 1')
+    plant = ArmPlant(default_arm(), new_q0)
+    plant.step(arm_command(0))
+    (q1,) = [q for s, q, _, _ in probe.states[start:] if s == MS][:1]
+    assert q1 == pytest.approx(plant.positions, abs=1e-12)
+
+
+@pytest.mark.ros
+def test_status_reports_mode_counts_and_joints(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'})
+    probe.send((1.0,))
+    spin(executor, lambda: sim.rejected == 1, 10.0, 'one rejection')
+    sim.publish_status()
+    spin(executor, lambda: probe.status and probe.status['commands_rejected'] == '1', 10.0,
+         'status with the rejection')
+    status = probe.status
+    assert (status['model'], status['mode'], status['rate']) == ('arm', 'lockstep', '1000')
+    assert (status['active_joints'], status['passive_joints']) == ('joint1,joint2', 'joint3')
+    assert status['failed_joints'] == '' and status['step'] == '0'
+    assert status['level'] == DiagnosticStatus.OK
+
+
+def test_period_errors_percentiles():
+    errors = PeriodErrors()
+    assert errors.percentile(99.0) == 0.0
+    for us in range(1, 101):  # 1 .. 100 us, each once
+        errors.add(us * 1e-6 - 1e-9)
+    errors.add(0.0505)  # 50.5 ms: a coarse bin
+    assert errors.percentile(50.0) == pytest.approx(51e-6)
+    assert errors.percentile(99.0) == pytest.approx(100e-6)
+    assert errors.percentile(100.0) == pytest.approx(0.0505)
+    assert errors.max == 0.0505 and errors.count == 101
+    errors.clear()
+    assert errors.count == 0
+
+
+def _start(*ros_args):
+    return subprocess.Popen(
+        [sys.executable, '-m', 'robust_adaptive_control.nodes.simulator_node', '--ros-args',
+         *ros_args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(('mode', 'sig'), [('lockstep', signal.SIGTERM),
+                                           ('realtime', signal.SIGINT)])
+def test_process_runs_and_shuts_down_cleanly(make_node, executor, spin, mode, sig):
+    probe = make_node(Probe)
+    child = _start('-p', f'mode:={mode}')
+    try:
+        spin(executor, lambda: len(probe.states) >= 3, 30.0, f'states from the {mode} process')
+        child.send_signal(sig)
+        _, err = child.communicate(timeout=15.0)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.communicate()
+    assert child.returncode == 0, err
+    assert 'Traceback' not in err
+
+
+def test_process_refuses_bad_parameters():
+    child = _start('-p', 'model:=crane')
+    _, err = child.communicate(timeout=30.0)
+    assert child.returncode == 1
+    assert "model must be one of arm, joint (got 'crane')" in err
+
+
+def test_config_file_lists_every_parameter_with_its_default():
+    path = Path(__file__).resolve().parents[1] / 'config' / 'simulator.yaml'
+    in_file = yaml.safe_load(path.read_text())['/**']['ros__parameters']
+    defaults = {row.name: row.default for row in simulator_node.parameter_table()}
+    assert set(in_file) == set(defaults)
+    for name, default in defaults.items():
+        assert plain(in_file[name]) == plain(default), name

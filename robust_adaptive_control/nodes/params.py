@@ -28,6 +28,8 @@ from collections.abc import Callable
 from collections.abc import Mapping
 from collections.abc import Sequence
 from dataclasses import dataclass
+import signal
+import threading
 from typing import Any
 from typing import Generic
 from typing import TypeVar
@@ -44,6 +46,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 ConfigT = TypeVar('ConfigT')
 NodeT = TypeVar('NodeT', bound=Node)
@@ -174,8 +177,25 @@ def spin_forever(node: Node, executor: Executor, period: float = 0.1) -> None:
 
     :param period: longest wait per ``spin_once`` (s).
     """
-    while node.context.ok():
+    while running(node):
         executor.spin_once(timeout_sec=period)
+
+
+_STOP = threading.Event()
+
+
+def stop_requested() -> bool:
+    """Return True once SIGINT or SIGTERM has reached a process started by :func:`main`."""
+    return _STOP.is_set()
+
+
+def running(node: Node) -> bool:
+    """Return True while ``node``'s context is up and no stop has been requested."""
+    return node.context.ok() and not _STOP.is_set()
+
+
+def _request_stop(signum: int, frame: Any) -> None:
+    _STOP.set()
 
 
 def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
@@ -184,9 +204,12 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
     """
     Run a node: the Jazzy ``main()`` of STYLE.md 1.6, with a clean shutdown on Ctrl-C or SIGTERM.
 
-    rclpy's signal handlers turn SIGINT and SIGTERM into a context shutdown, which ends the spin
-    (``ExternalShutdownException``); a ``KeyboardInterrupt`` is caught too. The node is destroyed
-    and the context shut down whatever happens.
+    SIGINT and SIGTERM only set a stop flag (rclpy's own handlers are off): spin loops check
+    :func:`running` and return, and only then is the node destroyed and the context shut down.
+    rclpy's default handler would raise ``KeyboardInterrupt`` inside whatever callback runs, which
+    aborts a process spinning the C++ EventsExecutor, and would shut the context down while
+    callbacks still publish; a terminal Ctrl-C under ``ros2 launch`` sends the signal twice (to
+    the process group and from launch), so the handler must be idempotent.
 
     :param node_factory: builds the node (usually the node class itself).
     :param args: command line (``None``: ``sys.argv``), ``--ros-args`` included.
@@ -194,7 +217,9 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
     :param spin: runs ``(node, executor)`` until shutdown; default :func:`spin_forever`.
     :return: exit status: 0, or 1 when the node refused its parameters at start-up.
     """
-    rclpy.init(args=args)
+    _STOP.clear()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, _request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         try:
@@ -211,4 +236,6 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0

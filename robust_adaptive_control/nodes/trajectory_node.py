@@ -429,7 +429,7 @@ def spin_until_done(node: TrajectoryNode, executor: Executor, period: float = 0.
 
     :param period: longest wait per ``spin_once`` (s).
     """
-    while node.context.ok() and not node.done:
+    while params.running(node) and not node.done:
         executor.spin_once(timeout_sec=period)
 
 

@@ -6,6 +6,11 @@ reference, the duration and the disturbance. :func:`run_scenario` closes the loo
 :mod:`.dynamics.plant` (RK4, held command and disturbance) around a law from
 :func:`.control.registry.make_law` at the fixed step dt, in the order of spec 3 (sample the state
 at t_k, compute the command, update the estimates, step the plant), into preallocated arrays.
+
+A scenario with a :class:`JointFailure` (issue 7) runs the :class:`.FailoverLaw` on a fully
+actuated arm: the plant's actuator fails at the given step, the law is notified at once or
+detects it from the applied efforts, and the reference follows the planner's decision for the
+remaining path from the switch on. Its log adds the failure and switch events.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from numpy.typing import NDArray
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.base import Reference
 from robust_adaptive_control.control.cartesian import CartesianGains
+from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
@@ -45,6 +51,29 @@ ARM_D_MAX = 0.1  # N m, spec 4.1 robustness runs
 JOINT_D_MAX = 0.2  # N m, spec 4.2 robustness runs
 INITIAL_OFFSET = (0.05, -0.05)  # m, initial tip error of spec 1.6
 MISMATCH_PATTERNS = ('alt', 'reverse', 'all_up', 'all_down', 'passive')
+FAILURE_TIME = 2.5  # s: mid-circle (issue 7)
+FAILURE_TORQUE_LIMIT = 10.0  # N m per actuated joint in the failure scenarios
+BRAKE_DURATION = 10.0  # s: the joint-2 failure run, long enough to watch the arm come to rest
+
+
+@dataclass(frozen=True)
+class JointFailure:
+    """
+    An actuator failure during a run (issue 7).
+
+    :param joint: the joint whose actuator (and brake) fails, 0-based.
+    :param time: failure time (s); the plant applies no torque to the joint from the step at
+        this time on.
+    :param notified: True: the simulator tells the controller at once (switch at the same
+        step); False: the law detects it from the applied efforts.
+    :param policy: what the planner does if the remaining path is unsafe for the new split:
+        ``'stop'``, ``'shrink'`` or ``'continue'``.
+    """
+
+    joint: int
+    time: float
+    notified: bool = False
+    policy: str = 'stop'
 
 
 @dataclass(frozen=True)
@@ -66,6 +95,7 @@ class Scenario:
     :param q3_0: initial passive angle of the arm (rad), spec 1.6.
     :param initial_offset: initial tip offset from p_d(0) (m), spec 1.6.
     :param description: one line for listings.
+    :param failure: an actuator failure (law ``'failover'``), or None.
     """
 
     name: str
@@ -82,6 +112,7 @@ class Scenario:
     q3_0: float = pi / 2.0
     initial_offset: tuple[float, float] = INITIAL_OFFSET
     description: str = ''
+    failure: JointFailure | None = None
 
 
 @dataclass
@@ -101,6 +132,9 @@ class RunLog:
     :param active: indices of the actuated joints (command columns).
     :param passive: indices of the passive joints.
     :param estimates: the law's estimates after the last update (a State object or None).
+    :param events: failure scenarios: ``failure_time``, ``failed_joint``, ``switch_time``,
+        ``detection_source``, ``detection_latency_steps``, ``decision_action``,
+        ``decision_ok``, ``decision_reason`` (plain values; empty for the other runs).
     """
 
     scenario: Scenario
@@ -115,6 +149,7 @@ class RunLog:
     active: tuple[int, ...]
     passive: tuple[int, ...]
     estimates: Any = field(default=None)
+    events: dict[str, Any] = field(default_factory=dict)
 
     @property
     def model(self) -> str:
@@ -161,7 +196,30 @@ def _arm_scenarios() -> list[Scenario]:
     out.append(_arm('arm_fully_actuated',
                     'all three joints active: pseudo-inverse plus null-space damping/posture',
                     passive=(False, False, False)))
-    return out
+    return out + _failure_scenarios()
+
+
+def _failure(name: str, description: str, failure: JointFailure,
+             duration: float = ARM_DURATION) -> Scenario:
+    base = _arm(name, description, law='failover',
+                gains=CartesianGains(torque_limit=FAILURE_TORQUE_LIMIT),
+                passive=(False, False, False))
+    return replace(base, failure=failure, duration=duration)
+
+
+def _failure_scenarios() -> list[Scenario]:
+    return [
+        _failure('arm_failure_joint3', 'fully actuated; joint 3 fails at t = 2.5 s, detected '
+                 'from the efforts; underactuated law from the switch on',
+                 JointFailure(2, FAILURE_TIME)),
+        _failure('arm_failure_joint3_notified', 'fully actuated; joint 3 fails at t = 2.5 s, '
+                 'notified by the simulator: switch at the same step',
+                 JointFailure(2, FAILURE_TIME, notified=True)),
+        _failure('arm_failure_joint2', 'fully actuated; joint 2 fails at t = 2.5 s: the tip '
+                 'is already outside the nonsingular disc of that split, the planner refuses '
+                 'any Cartesian task and the law brakes the arm to rest',
+                 JointFailure(1, FAILURE_TIME, policy='stop'), duration=BRAKE_DURATION),
+    ]
 
 
 def _joint_scenarios() -> list[Scenario]:
@@ -226,6 +284,8 @@ def build_law(scenario: Scenario) -> ControlLaw:
         config['gains'] = scenario.gains
     if scenario.model == 'arm':
         config.update(nominal=scenario.nominal, real_params=scenario.real)
+    if scenario.failure is not None:
+        return FailoverLaw(path=scenario.reference, policy=scenario.failure.policy, **config)
     return make_law(scenario.law, scenario.model, **config)
 
 
@@ -255,6 +315,8 @@ def run_scenario(scenario_or_name: Scenario | str, duration: float | None = None
         if not duration > 0.0:
             raise ValueError(f'duration must be positive (got {duration} s)')
         scenario = replace(scenario, duration=float(duration))
+    if scenario.failure is not None:
+        return _run_failure(scenario)
     law, plant, reference = build_law(scenario), build_plant(scenario), build_reference(scenario)
     steps = max(1, round(scenario.duration / scenario.dt))
     n, names = plant.n, law.signal_names
@@ -272,6 +334,59 @@ def run_scenario(scenario_or_name: Scenario | str, duration: float | None = None
         applied[k] = plant_step(result.command)
     signals = {name: values[:, i].copy() for i, name in enumerate(names)}
     return _log(scenario, law, plant, x, command, applied, signals)
+
+
+def _run_failure(scenario: Scenario) -> RunLog:
+    """Run the loop of :func:`run_scenario` with the failure, the efforts and the re-planning."""
+    law, plant, reference = build_law(scenario), build_plant(scenario), build_reference(scenario)
+    failure = scenario.failure
+    steps = max(1, round(scenario.duration / scenario.dt))
+    k_fail = round(failure.time / scenario.dt)
+    n, names = plant.n, law.signal_names
+    x = np.empty((steps, 2 * n))
+    command = np.empty((steps, law.n_commands))
+    applied = np.empty((steps, n))
+    values = np.empty((steps, len(names)))
+    switches = 0
+    for k in range(steps):
+        if k == k_fail:
+            plant.fail_joint(failure.joint)
+            if failure.notified:
+                law.report_failure(failure.joint, plant.t)
+        state = plant.x
+        result = law.step(plant.t, state[:n], state[n:], reference, effort=plant.applied)
+        if len(law.switches) != switches:
+            switches = len(law.switches)
+            reference = _replanned(law, reference)
+        x[k] = state
+        command[k] = result.command
+        values[k] = result.values
+        applied[k] = plant.step(result.command)
+    signals = {name: values[:, i].copy() for i, name in enumerate(names)}
+    log = _log(scenario, law, plant, x, command, applied, signals)
+    log.events.update(_failure_events(law, failure))
+    return log
+
+
+def _replanned(law: FailoverLaw, reference: Reference) -> Reference:
+    """Take the decision's reference from the switch on (it equals the old one up to there)."""
+    decision = law.decision
+    return reference if decision is None else decision.reference
+
+
+def _failure_events(law: FailoverLaw, failure: JointFailure) -> dict[str, Any]:
+    events: dict[str, Any] = {'failure_time': failure.time, 'failed_joint': failure.joint,
+                              'switch_time': None, 'detection_source': None,
+                              'detection_latency_steps': None, 'decision_action': None,
+                              'decision_ok': None, 'decision_reason': None}
+    if law.switches:
+        first = law.switches[0]
+        events.update(switch_time=first.t, detection_source=first.detection.source,
+                      detection_latency_steps=first.detection.latency_steps)
+        if first.decision is not None:
+            events.update(decision_action=first.decision.action,
+                          decision_ok=first.decision.ok, decision_reason=first.decision.reason)
+    return events
 
 
 def _log(scenario: Scenario, law: ControlLaw, plant: ArmPlant | JointPlant, x: Array,

@@ -1,0 +1,597 @@
+"""
+Actuator-failure detection and fail-over of the Cartesian law (issue 7).
+
+Source: the fault-tolerance reading of Shin & Lee (an actuator that fails together with its brake
+leaves a free-swinging passive joint, and the Cartesian law of CONTROL_SPEC.md section 1.4 for
+underactuated arms keeps the tip on its path) and spec 1.3-1.4 (D_a for any split; the estimates
+theta_hat bound the lumped uncertainty and do not depend on the split).
+
+:class:`FailureDetector` compares, per actuated joint, the command of step k-1 with the effort the
+plant reports as applied over that step (the ``effort`` of the ``joint_states`` of step k) and
+declares the joint failed after ``confirm_steps`` consecutive conclusive mismatches; a failure can
+also be reported directly (the simulator's status). :class:`FailoverLaw` wraps the Cartesian law
+of the current split (fully actuated at start: pseudo-inverse of Dhat_a plus the null-space term
+of :mod:`.cartesian`), owns the detector and, on a failure, rebuilds the law for the split with
+the failed joint passive, carrying theta_hat over. Its command keeps one slot per joint that is
+actuated by design (the failed slot commands 0.0) and its signal names never change. Where no
+Cartesian task is safe for the new split (fewer than two actuators left, or the reference point
+outside the split's nonsingular region, see :mod:`..planning.failure_replan`) it brakes instead:
+joint damping ``tau = -brake_gain q'`` on the working joints, which can only remove kinetic
+energy (no gravity, and the free joint gets no torque). :func:`failure_metrics` measures a run
+with a failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from collections.abc import Sequence
+from dataclasses import dataclass
+from dataclasses import replace
+import math
+from typing import Any
+
+import numpy as np
+from robust_adaptive_control.analysis.metrics import settle_time
+from robust_adaptive_control.control.base import clip
+from robust_adaptive_control.control.base import non_negative
+from robust_adaptive_control.control.base import positive
+from robust_adaptive_control.control.base import Reference
+from robust_adaptive_control.control.base import StepResult
+from robust_adaptive_control.control.base import updated
+from robust_adaptive_control.control.cartesian import CartesianGains
+from robust_adaptive_control.control.cartesian import CartesianLaw
+from robust_adaptive_control.control.cartesian import CartesianState
+from robust_adaptive_control.control.cartesian import signal_names as cartesian_signal_names
+from robust_adaptive_control.dynamics.planar_arm import forward_kinematics
+from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.planning.circle import CircleParams
+from robust_adaptive_control.planning.failure_replan import ACTIONS
+from robust_adaptive_control.planning.failure_replan import Decision
+from robust_adaptive_control.planning.failure_replan import DEFAULT_BLEND_TIME
+from robust_adaptive_control.planning.failure_replan import POLICIES
+from robust_adaptive_control.planning.failure_replan import prefetch_failure_maps
+from robust_adaptive_control.planning.failure_replan import replan_after_failure
+from robust_adaptive_control.planning.reference_source import Plan
+from robust_adaptive_control.planning.singularity import get_singularity_map
+from robust_adaptive_control.planning.singularity import NONSINGULAR
+
+NAN = float('nan')
+TASK_DIM = 2
+BAND_1CM = 0.01  # m: the error band of spec 5
+DEFAULT_BRAKE_GAIN = 0.1  # N m s/rad: measured best energy decay for a free middle joint
+_BASE_NAMES = cartesian_signal_names(())
+_BASE_SIGNALS = len(_BASE_NAMES)
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """
+    Thresholds of the effort-mismatch detector.
+
+    A sample of joint j is a mismatch when ``|c| > min_effort`` and
+    ``|c - a| > threshold + relative |c|`` (c: command of step k-1, a: effort applied over that
+    step); it is consistent when ``|c| > min_effort`` and not a mismatch, and inconclusive when
+    ``|c| <= min_effort`` (a joint asked for almost nothing cannot show that it lost its
+    actuator). Inconclusive samples neither count nor reset.
+
+    :param threshold: absolute part of the mismatch threshold (N m), >= 0.
+    :param relative: relative part (-), in [0, 1).
+    :param min_effort: smallest |command| that makes a sample conclusive (N m), >= 0.
+    :param confirm_steps: consecutive mismatches that declare a failure, >= 1.
+    """
+
+    threshold: float = 0.02
+    relative: float = 0.05
+    min_effort: float = 0.05
+    confirm_steps: int = 3
+
+    def __post_init__(self) -> None:
+        fix = object.__setattr__
+        fix(self, 'threshold', non_negative('threshold', self.threshold, 'N m'))
+        fix(self, 'min_effort', non_negative('min_effort', self.min_effort, 'N m'))
+        relative = non_negative('relative', self.relative)
+        if relative >= 1.0:
+            raise ValueError(f'relative must be below 1 (got {relative}): a failed joint '
+                             'applies 0, so |c - 0| would never exceed (1 + ...) |c|')
+        fix(self, 'relative', relative)
+        steps = self.confirm_steps
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f'confirm_steps must be a whole number >= 1 (got {steps!r})')
+
+
+@dataclass(frozen=True)
+class Detection:
+    """
+    A declared failure.
+
+    :param joint: the joint (0-based).
+    :param t: time of the state at which it was declared (s); the next command uses it.
+    :param source: ``'effort'`` (mismatch) or ``'notified'`` (:meth:`FailureDetector.report`).
+    :param latency_steps: control steps whose command for this joint was lost before the
+        declaration, counted from the first mismatching sample (= ``confirm_steps`` when the
+        samples are consecutive); 0 when notified.
+    :param first_evidence: time of the first mismatching sample (s); ``t`` when notified.
+    """
+
+    joint: int
+    t: float
+    source: str
+    latency_steps: int
+    first_evidence: float
+
+
+class FailureDetector:
+    """
+    Per-joint effort-mismatch detector (plain floats, one :meth:`update` per state).
+
+    :param actuated: the joints that have an actuator by design (0-based), in command order.
+    :param settings: thresholds; the defaults of :class:`DetectorSettings` if None.
+    """
+
+    def __init__(self, actuated: Sequence[int],
+                 settings: DetectorSettings | Mapping[str, Any] | None = None) -> None:
+        self.actuated = tuple(int(j) for j in actuated)
+        self.settings = updated(DetectorSettings(), settings or {})
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget counts, failures and detections (e.g. after the plant was reset)."""
+        slots = len(self.actuated)
+        self._count = [0] * slots
+        self._first_k = [0] * slots
+        self._first_t = [NAN] * slots
+        self._k = 0
+        self.failed: set[int] = set()
+        self.detections: list[Detection] = []
+        self.mismatch: tuple[float, ...] = (0.0,) * slots
+
+    def report(self, joint: int, t: float = NAN) -> Detection | None:
+        """
+        Declare ``joint`` failed now (explicit notification); None if it was already failed.
+
+        :param joint: 0-based joint index, actuated by design.
+        :param t: time of the notification (s), NaN if unknown.
+        """
+        if joint not in self.actuated:
+            raise ValueError(f'joint {joint + 1} has no actuator that could fail '
+                             f'(actuated joints: {[j + 1 for j in self.actuated]})')
+        if joint in self.failed:
+            return None
+        return self._declare(self.actuated.index(joint), t, 'notified', 0, t)
+
+    def restore(self, joint: int) -> None:
+        """Treat ``joint`` as working again (its actuator was repaired or the plant reset)."""
+        self.failed.discard(joint)
+        if joint in self.actuated:
+            self._count[self.actuated.index(joint)] = 0
+
+    def update(self, t: float, commanded: Sequence[float],
+               applied: Sequence[float]) -> tuple[Detection, ...]:
+        """
+        Compare the previous command with the efforts applied over that step.
+
+        A sample in which every working joint reports exactly 0 while two or more are working
+        is skipped: that is a plant that applied no command at all (a command timeout or a
+        restart), not a failure.
+
+        :param t: time of the state that reports ``applied`` (s).
+        :param commanded: the command of the previous step, one value per actuated joint (N m).
+        :param applied: applied efforts of that step, one value per joint (N m).
+        :return: the failures declared by this sample.
+        """
+        self._k += 1
+        diffs = self.measure(commanded, applied)
+        working = [i for i, j in enumerate(self.actuated) if j not in self.failed]
+        if len(working) >= 2 and all(applied[self.actuated[i]] == 0.0 for i in working):
+            return ()
+        s = self.settings
+        out = []
+        for i in working:
+            c = abs(commanded[i])
+            if c <= s.min_effort:
+                continue
+            if diffs[i] <= s.threshold + s.relative * c:
+                self._count[i] = 0
+                continue
+            self._count[i] += 1
+            if self._count[i] == 1:
+                self._first_k[i], self._first_t[i] = self._k, t
+            if self._count[i] >= s.confirm_steps:
+                latency = self._k - self._first_k[i] + 1
+                out.append(self._declare(i, t, 'effort', latency, self._first_t[i]))
+        return tuple(out)
+
+    def measure(self, commanded: Sequence[float],
+                applied: Sequence[float]) -> tuple[float, ...]:
+        """
+        Store and return ``|commanded - applied|`` per actuated joint (N m), without counting.
+
+        :param commanded: the previous command, one value per actuated joint (N m).
+        :param applied: applied efforts, one value per joint (N m).
+        """
+        self.mismatch = tuple(abs(c - applied[j])
+                              for c, j in zip(commanded, self.actuated, strict=True))
+        return self.mismatch
+
+    def _declare(self, slot: int, t: float, source: str, latency: int,
+                 first: float) -> Detection:
+        joint = self.actuated[slot]
+        self.failed.add(joint)
+        self._count[slot] = 0
+        detection = Detection(joint, float(t), source, latency, float(first))
+        self.detections.append(detection)
+        return detection
+
+
+def failover_signal_names(actuated: Sequence[int]) -> tuple[str, ...]:
+    """
+    Give the fixed signal layout of :class:`FailoverLaw` for the joints actuated by design.
+
+    The Cartesian law's names with ``tau_raw_<j>`` for every such joint (0.0 on a failed one;
+    the unclipped brake torque while braking), then ``failed_joint_<j>`` (0/1) and
+    ``effort_mismatch_<j>`` (N m) per joint, ``switch_time`` (s, NaN before the first switch),
+    ``detection_latency_steps`` (NaN before, 0 when notified), ``path_ok`` (1/0; NaN without a
+    path or before a failure), ``replan_action`` (index in :data:`ACTIONS`; NaN without a
+    decision) and ``braking`` (1 while the joints are damped to rest instead of the tip task).
+    While braking, the Cartesian-only signals (``s``, ``rho``, ``dv``, ``u``, the determinants,
+    ``mismatch``) are NaN.
+    """
+    return (cartesian_signal_names(actuated)
+            + tuple(f'failed_joint_{j}' for j in actuated)
+            + tuple(f'effort_mismatch_{j}' for j in actuated)
+            + ('switch_time', 'detection_latency_steps', 'path_ok', 'replan_action', 'braking'))
+
+
+@dataclass(frozen=True)
+class Switch:
+    """
+    One change of the law's split.
+
+    :param t: time of the first command of the new law (s).
+    :param detection: the failure that caused it.
+    :param passive: the new passive mask (one flag per joint).
+    :param theta_hat: the estimates carried over (5 values).
+    :param decision: the planner's decision for the remaining path, or None (no path given).
+    :param braking: True if the law brakes instead of tracking from this switch on.
+    """
+
+    t: float
+    detection: Detection
+    passive: tuple[bool, ...]
+    theta_hat: tuple[float, ...]
+    decision: Decision | None
+    braking: bool
+
+
+class FailoverLaw:
+    """
+    Cartesian law that survives actuator failures (see the module docstring).
+
+    After a switch it tracks with the Cartesian law of the new split, unless no Cartesian task
+    is safe there: fewer than two actuators remain, or (policy ``'stop'``/``'shrink'``) the
+    reference point at the switch lies outside the nonsingular region of the new split's map
+    (the planner's decision ``'brake'`` when a path is given). It then brakes: every working
+    joint gets ``tau = -brake_gain q'`` (clipped), which damps the arm to rest.
+
+    :param nominal: the controller's nominal 3-link arm as designed; its active joints are the
+        command slots (all three for the fully actuated start).
+    :param gains: :class:`.CartesianGains` (or a mapping of its fields) for the design split; a
+        per-joint ``torque_limit`` has one value per design slot.
+    :param dt: control period (s).
+    :param real_params: the real arm, only for the logged mismatch.
+    :param estimates: initial theta_hat (also restored by :meth:`reset`), zeros if None.
+    :param detector: :class:`DetectorSettings` or a mapping of its fields.
+    :param detect_from_effort: False to rely on :meth:`report_failure` only.
+    :param path: the circle (started at 0) or :class:`.Plan` the tip follows; with it a switch
+        also runs :func:`.replan_after_failure` (signals ``path_ok``, ``replan_action``).
+    :param policy: ``'stop'``, ``'shrink'`` or ``'continue'`` (never brake on an unsafe point).
+    :param blend_time: the planner's stop/shrink transition (s).
+    :param brake_gain: joint damping while braking (N m s/rad), > 0.
+    :param prefetch: load the singularity maps of the splits one failure away at construction,
+        so that a switch does not wait for them.
+    """
+
+    name = 'failover'
+
+    def __init__(self, nominal: PlanarArmParams, gains: CartesianGains | Mapping[str, Any] |
+                 None = None, *, dt: float = 1e-3, real_params: PlanarArmParams | None = None,
+                 estimates: CartesianState | Sequence[float] | None = None,
+                 detector: DetectorSettings | Mapping[str, Any] | None = None,
+                 detect_from_effort: bool = True, path: CircleParams | Plan | None = None,
+                 policy: str = 'stop', blend_time: float = DEFAULT_BLEND_TIME,
+                 brake_gain: float = DEFAULT_BRAKE_GAIN, prefetch: bool = True) -> None:
+        if policy not in POLICIES:
+            raise ValueError(f'unknown failure policy {policy!r}; choose one of {list(POLICIES)}')
+        if nominal.n != 3:
+            raise ValueError(f'the fail-over law needs a 3-link arm (got {nominal.n} links): the '
+                             'singularity maps of other arms are too costly at the default grid')
+        self.design = nominal
+        self.actuated = nominal.active
+        self.n_commands = len(self.actuated)
+        self.signal_names = failover_signal_names(self.actuated)
+        self._real, self._dt = real_params, dt
+        self._initial = _as_state(estimates)
+        self._theta = self._initial
+        self._law = _cartesian(nominal, gains, dt, real_params, self._initial)
+        self._gains = self._law.gains
+        self.detector = FailureDetector(self.actuated, detector)
+        self.detect_from_effort = bool(detect_from_effort)
+        self.path, self.policy = path, policy
+        self.blend_time = positive('blend_time', blend_time, 's')
+        self.brake_gain = positive('brake_gain', brake_gain, 'N m s/rad')
+        self._frozen = False
+        self.switches: list[Switch] = []
+        self._pending: list[Detection] = []
+        self._last_command: tuple[float, ...] | None = None
+        self._last_t = -math.inf
+        self._slots: tuple[int | None, ...] = tuple(range(self.n_commands))
+        if prefetch:
+            prefetch_failure_maps(nominal, self._gains.eps_d)
+
+    # ---------------------------------------------------------------- protocol
+
+    @property
+    def frozen(self) -> bool:
+        """True while adaptation is frozen (kept across switches)."""
+        return self._frozen
+
+    @frozen.setter
+    def frozen(self, value: bool) -> None:
+        self._frozen = bool(value)
+        if self._law is not None:
+            self._law.frozen = self._frozen
+
+    @property
+    def gains(self) -> CartesianGains:
+        """The gains of the design split (torque limits per design slot)."""
+        return self._gains
+
+    def set_gains(self, gains: CartesianGains | Mapping[str, Any]) -> None:
+        """Use new gains (design-split layout) from the next step, for every later split too."""
+        new = updated(self._gains, gains)
+        if self._law is not None:
+            self._law.set_gains(self._split_gains(new, self._law.active))
+        self._gains = new
+
+    def reset(self) -> None:
+        """Put theta_hat back to its initial values (the failed joints stay failed)."""
+        self.load_estimates(self._initial)
+
+    @property
+    def estimates(self) -> CartesianState:
+        """The current theta_hat (held while braking)."""
+        return self._law.estimates if self._law is not None else self._theta
+
+    def load_estimates(self, estimates: CartesianState | Sequence[float]) -> None:
+        """Continue from these estimates."""
+        self._theta = _as_state(estimates)
+        if self._law is not None:
+            self._law.load_estimates(self._theta)
+
+    # ---------------------------------------------------------------- failures
+
+    @property
+    def passive(self) -> tuple[bool, ...]:
+        """The current passive mask: passive by design or failed."""
+        failed = self.detector.failed
+        return tuple(p or j in failed for j, p in enumerate(self.design.passive))
+
+    @property
+    def braking(self) -> bool:
+        """True while the joints are damped to rest instead of tracking the tip."""
+        return self._law is None
+
+    @property
+    def decision(self) -> Decision | None:
+        """The planner's decision at the last switch (None before, or without a path)."""
+        return self.switches[-1].decision if self.switches else None
+
+    def report_failure(self, joint: int, t: float = NAN) -> bool:
+        """
+        Explicit notification (the simulator's status): switch before the next command.
+
+        :param joint: 0-based joint index, actuated by design.
+        :param t: time of the notification (s), for the record.
+        :return: True if this will switch the law, False if the joint was already known failed.
+        """
+        detection = self.detector.report(joint, t)
+        if detection is None:
+            return False
+        self._pending.append(detection)
+        return True
+
+    def restore_joint(self, joint: int) -> None:
+        """Take ``joint`` as working again: rebuild the law of the split, keep theta_hat."""
+        self.detector.restore(joint)
+        self._rebuild(self.estimates)
+        self._last_command = None
+
+    def clear_failures(self) -> None:
+        """Forget every failure and switch (the plant was reset): back to the design split."""
+        theta = self.estimates
+        self.detector.reset()
+        self.switches.clear()
+        self._pending.clear()
+        self._rebuild(theta)
+        self._last_command = None
+
+    def step(self, t: float, q: Sequence[float], qd: Sequence[float], reference: Reference,
+             effort: Sequence[float] | None = None) -> StepResult:
+        """
+        Command for the state sampled at t; first checks ``effort`` against the last command.
+
+        :param t: sample time (s).
+        :param q: joint angles (rad), all joints.
+        :param qd: joint rates (rad/s), all joints.
+        :param reference: ``reference(t) -> (p_d, p_d', p_d'')`` (m, m/s, m/s^2).
+        :param effort: efforts applied over the step that ended at this state, one per joint
+            (N m), as in ``joint_states``; None skips the detection for this step.
+        :return: the command (one value per design slot, 0.0 on failed slots) and signals.
+        """
+        self._observe(t, effort)
+        if self._pending:
+            self._switch(t, reference)
+        law = self._law
+        if law is None:
+            return self._brake_step(t, q, qd, reference)
+        inner = law.step(t, q, qd, reference)
+        slots = self._slots
+        command = tuple(inner.command[k] if k is not None else 0.0 for k in slots)
+        raw = inner.values[_BASE_SIGNALS:]
+        values = (inner.values[:_BASE_SIGNALS]
+                  + tuple(raw[k] if k is not None else 0.0 for k in slots)
+                  + self._failure_values())
+        self._last_command, self._last_t = command, t
+        return StepResult(command, values, self.signal_names, inner.saturated, inner.singular)
+
+    # ---------------------------------------------------------------- internals
+
+    def _observe(self, t: float, effort: Sequence[float] | None) -> None:
+        """Run the detector on the effort of this state (only after a command at an earlier t)."""
+        if effort is None or self._last_command is None or not t > self._last_t:
+            return
+        if self.detect_from_effort:
+            self._pending.extend(self.detector.update(t, self._last_command, effort))
+        else:
+            self.detector.measure(self._last_command, effort)
+
+    def _split_gains(self, gains: CartesianGains, active: Sequence[int]) -> CartesianGains:
+        limit = gains.torque_limit
+        if limit is None or isinstance(limit, float):
+            return gains
+        return replace(gains, torque_limit=tuple(limit[self.actuated.index(j)] for j in active))
+
+    def _rebuild(self, theta: CartesianState) -> None:
+        """Build the Cartesian law of the current split (None: fewer than 2 actuators)."""
+        passive = self.passive
+        active = tuple(j for j, p in enumerate(passive) if not p)
+        self._theta = theta
+        self._slots = tuple(active.index(j) if j in active else None for j in self.actuated)
+        if len(active) < TASK_DIM:
+            self._law = None
+            return
+        real = None if self._real is None else self._real.with_passive(passive)
+        self._law = _cartesian(self.design.with_passive(passive),
+                               self._split_gains(self._gains, active), self._dt, real, theta)
+        self._law.frozen = self._frozen
+
+    def _switch(self, t: float, reference: Reference) -> None:
+        """Rebuild for the pending failures carrying theta_hat; ask the planner; maybe brake."""
+        theta = self.estimates
+        self._rebuild(theta)
+        decision = None
+        if self.path is not None:
+            decision = replan_after_failure(self.design, self.passive, self.path, t,
+                                            self.policy, self._gains.eps_d,
+                                            blend_time=self.blend_time)
+        if self._law is not None and self._must_brake(t, reference, decision):
+            self._law = None
+        for detection in self._pending:
+            self.switches.append(Switch(float(t), detection, self.passive, theta.theta_hat,
+                                        decision, self._law is None))
+        self._pending = []
+
+    def _must_brake(self, t: float, reference: Reference, decision: Decision | None) -> bool:
+        """Brake if the planner says so, or (no path) if the reference point is not safe."""
+        if self.policy == 'continue':
+            return False
+        if decision is not None:
+            return decision.action == 'brake'
+        point, _, _ = reference(t)
+        smap = get_singularity_map(self._law.nominal, self._gains.eps_d)
+        return int(smap.classify([point])[0]) != NONSINGULAR
+
+    def _failure_values(self) -> tuple[float, ...]:
+        failed = self.detector.failed
+        last = self.switches[-1] if self.switches else None
+        decision = None if last is None else last.decision
+        return (tuple(1.0 if j in failed else 0.0 for j in self.actuated)
+                + self.detector.mismatch
+                + (NAN if last is None else last.t,
+                   NAN if last is None else float(last.detection.latency_steps),
+                   NAN if decision is None else float(decision.ok),
+                   NAN if decision is None else float(ACTIONS.index(decision.action)),
+                   1.0 if self._law is None else 0.0))
+
+    def _brake_step(self, t: float, q: Sequence[float], qd: Sequence[float],
+                    reference: Reference) -> StepResult:
+        """Damp every working joint to rest; log the tip error and the held theta_hat."""
+        raw = tuple(-self.brake_gain * qd[j] if k is not None else 0.0
+                    for j, k in zip(self.actuated, self._slots, strict=True))
+        command, saturated = clip(raw, self._brake_limits())
+        px, py = (float(v) for v in forward_kinematics(self.design, np.asarray(q, dtype=float)))
+        (rx, ry), _, _ = reference(t)
+        known = {f'theta_hat_{i}': v for i, v in enumerate(self._theta.theta_hat)}
+        known.update(e_x=px - rx, e_y=py - ry, p_x=px, p_y=py, p_d_x=rx, p_d_y=ry,
+                     saturated=float(saturated), singular=0.0)
+        values = (tuple(known.get(name, NAN) for name in _BASE_NAMES) + raw
+                  + self._failure_values())
+        self._last_command, self._last_t = command, t
+        return StepResult(command, values, self.signal_names, saturated, False)
+
+    def _brake_limits(self) -> tuple[float, ...] | None:
+        limit = self._gains.torque_limit
+        if limit is None:
+            return None
+        return (limit,) * self.n_commands if isinstance(limit, float) else tuple(limit)
+
+
+def _cartesian(nominal: PlanarArmParams, gains: CartesianGains | Mapping[str, Any] | None,
+               dt: float, real: PlanarArmParams | None, theta: CartesianState) -> CartesianLaw:
+    """Build the plain-float Cartesian law of a split."""
+    return CartesianLaw(nominal, gains, dt=dt, real_params=real, estimates=theta)
+
+
+def _as_state(estimates: CartesianState | Sequence[float] | None) -> CartesianState:
+    if estimates is None:
+        return CartesianState()
+    return estimates if isinstance(estimates, CartesianState) else CartesianState(estimates)
+
+
+def _first_after(t: np.ndarray, start: float) -> int:
+    return int(np.searchsorted(t, start - 1e-9))
+
+
+def failure_metrics(log: Any, failure_time: float, joint: int) -> dict[str, Any]:
+    """
+    Metrics of a run with an actuator failure (keys are stable, SI units).
+
+    :param log: a run log (``t``, ``command``, ``applied``, ``signals`` with ``e_x``, ``e_y``,
+        ``switch_time``, ``detection_latency_steps`` and ``theta_hat_0..4``).
+    :param failure_time: when the actuator failed (s).
+    :param joint: the failed joint (0-based).
+    :return: ``failure_time``, ``switch_time`` (s, None if never), ``detection_delay`` (s),
+        ``detection_latency_steps``, ``error_max_after_failure`` (m), ``error_at_switch`` (m),
+        ``recovery_time_1cm`` (s after the switch until ||e|| < 1 cm holds to the end; 0 if it
+        never left the band; None if it never returns), ``passive_torque_max`` (max |applied|
+        of the failed joint from the failure on, N m), ``torque_peak_after_switch`` (per
+        slot, N m), ``theta_hat_jump`` (largest change of theta_hat across the switch step).
+    """
+    t, sig = np.asarray(log.t, dtype=float), log.signals
+    err = np.hypot(sig['e_x'], sig['e_y'])
+    k_fail = _first_after(t, failure_time)
+    switch = sig['switch_time'][np.isfinite(sig['switch_time'])]
+    out: dict[str, Any] = {
+        'failure_time': float(failure_time), 'switch_time': None, 'detection_delay': None,
+        'detection_latency_steps': None,
+        'error_max_after_failure': float(err[k_fail:].max()),
+        'error_at_switch': None, 'recovery_time_1cm': None,
+        'passive_torque_max': float(np.abs(np.asarray(log.applied)[k_fail:, joint]).max()),
+        'torque_peak_after_switch': None, 'theta_hat_jump': None,
+    }
+    if switch.size == 0:
+        return out
+    t_switch = float(switch[0])
+    k = _first_after(t, t_switch)
+    theta = np.column_stack([sig[f'theta_hat_{i}'] for i in range(5)])
+    settle = settle_time(t[k:], err[k:], BAND_1CM)
+    out.update({
+        'switch_time': t_switch, 'detection_delay': t_switch - float(failure_time),
+        'detection_latency_steps': float(sig['detection_latency_steps'][k]),
+        'error_at_switch': float(err[k]),
+        'recovery_time_1cm': None if settle is None else settle - t_switch,
+        'torque_peak_after_switch': [float(v) for v in
+                                     np.abs(np.asarray(log.command)[k:]).max(axis=0)],
+        'theta_hat_jump': float(np.abs(theta[k] - theta[k - 1]).max()) if k > 0 else 0.0,
+    })
+    return out

@@ -60,3 +60,13 @@ def test_general_arm_uses_numpy_law():
 def test_make_law_rejects(args, kwargs, message):
     with pytest.raises(ValueError, match=message):
         make_law(*args, **kwargs)
+
+
+def test_failover_law_for_a_fully_actuated_arm():
+    from robust_adaptive_control.control.failover import FailoverLaw
+    from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+
+    law = make_law('failover', 'arm', nominal=nominal_arm().with_passive((False,) * 3))
+    assert isinstance(law, FailoverLaw) and law.n_commands == 3
+    with pytest.raises(ValueError, match="needs the model 'arm'"):
+        make_law('failover', 'joint')

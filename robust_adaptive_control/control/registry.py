@@ -15,6 +15,7 @@ from typing import Any
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.cartesian import CartesianLaw
 from robust_adaptive_control.control.cartesian import CartesianLawNumpy
+from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.mrac import MracLaw
 from robust_adaptive_control.control.pd import PdArmLaw
 from robust_adaptive_control.control.pd import PdJointLaw
@@ -22,9 +23,10 @@ from robust_adaptive_control.dynamics.planar_arm import default_arm
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 
-LAWS = ('cartesian', 'mrac', 'pd')
+LAWS = ('cartesian', 'mrac', 'pd', 'failover')
 MODELS = ('arm', 'joint')
-COMBINATIONS = (('cartesian', 'arm'), ('pd', 'arm'), ('mrac', 'joint'), ('pd', 'joint'))
+COMBINATIONS = (('cartesian', 'arm'), ('pd', 'arm'), ('mrac', 'joint'), ('pd', 'joint'),
+                ('failover', 'arm'))
 
 
 def _arm_nominal(config: dict[str, Any]) -> PlanarArmParams:
@@ -40,7 +42,8 @@ def make_law(name: str, model: str, **config: Any) -> ControlLaw:
     """
     Build a control law by name.
 
-    :param name: ``'cartesian'``, ``'mrac'`` or ``'pd'``.
+    :param name: ``'cartesian'``, ``'mrac'``, ``'pd'`` or ``'failover'`` (the Cartesian law that
+        switches to the underactuated case when an actuator fails, 3-link arms).
     :param model: ``'arm'`` (planar arm) or ``'joint'`` (single space joint).
     :param config: constructor keywords of the law; for the arm laws ``nominal`` defaults to
         the nominal data of spec 4.1 (joint 3 passive). The Cartesian law uses the plain-float
@@ -65,6 +68,8 @@ def make_law(name: str, model: str, **config: Any) -> ControlLaw:
     nominal = _arm_nominal(config)
     if name == 'pd':
         cls = PdArmLaw
+    elif name == 'failover':
+        cls = FailoverLaw
     else:
         cls = CartesianLaw if nominal.n == 3 else CartesianLawNumpy
     _check_keywords(cls, name, model, config)

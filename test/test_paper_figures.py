@@ -189,3 +189,15 @@ def test_write_figures_writes_every_listed_png(logs, tmp_path):
         data = path.read_bytes()
         assert data.startswith(PNG_MAGIC), path
         assert len(data) > 10_000, path
+
+
+def test_failure_figure_marks_the_failure_and_the_switch(tmp_path):
+    detected = run_scenario('arm_failure_joint3')
+    notified = run_scenario('arm_failure_joint3_notified')
+    fig = pf.failure_figure(detected, notified)
+    labels = [line.get_label() for line in fig.axes[0].get_lines()]
+    assert any('joint 3 fails' in label for label in labels)
+    assert any('switch' in label for label in labels)
+    path = tmp_path / 'failure.png'
+    fig.savefig(path)
+    assert path.stat().st_size > 10_000

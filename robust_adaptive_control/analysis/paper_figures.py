@@ -351,6 +351,40 @@ def input_overlay_figure(logs: Sequence[Any], title: str) -> Figure:
     return fig
 
 
+def failure_figure(detected: Any, notified: Any) -> Figure:
+    """
+    Actuator failure of joint 3 mid-circle (issue 7): tip error and applied torques.
+
+    Top: ||e|| (mm, log scale) of the run that detects the failure from the efforts and of the
+    run the simulator notifies, with the failure and the switch times marked. Bottom: the
+    torques actually applied in the detected run; the failed joint's is exactly 0 afterwards.
+    """
+    fig = Figure(figsize=(9.0, 6.5), layout='constrained')
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for log, label in ((detected, 'detected from efforts'), (notified, 'notified')):
+        err = np.linalg.norm(log.p - log.p_d, axis=1) * 1e3
+        top.semilogy(log.t, np.maximum(err, 1e-4), label=f'||e||, {label}')
+    events = detected.events
+    for key, style, text in (('failure_time', 'k--', 'joint 3 fails'),
+                             ('switch_time', 'r:', 'switch (detected)')):
+        if events.get(key) is not None:
+            top.axvline(events[key], color=style[0], linestyle=style[1:], linewidth=1.0,
+                        label=f'{text}, t = {events[key]:.3f} s')
+            bottom.axvline(events[key], color=style[0], linestyle=style[1:], linewidth=1.0)
+    top.axhline(10.0, color='0.5', linestyle=':', label='1 cm')
+    top.set_ylabel('tip error (mm, log scale)')
+    top.legend(loc='lower left', fontsize=8)
+    top.set_title('Fully actuated arm, joint 3 actuator fails at t = 2.5 s')
+    for j in range(detected.applied.shape[1]):
+        bottom.plot(detected.t, detected.applied[:, j], label=f'joint {j + 1}')
+    bottom.set_xlabel('time (s)')
+    bottom.set_ylabel('applied torque (N m)')
+    bottom.legend(loc='upper right', fontsize=8)
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
 def envelope(t: Array, y: Array, samples: int) -> tuple[Array, Array, Array]:
     """
     Min-max envelope of a signal over consecutive blocks of ``samples`` points.
@@ -440,6 +474,7 @@ _MRAC_INPUTS = ('mrac_default', 'mrac_sgn', 'mrac_robust_off')
 _MRAC_ROBUST = ('mrac_mismatch_up_dist', 'mrac_disturbance', 'mrac_mismatch_up',
                 'mrac_mismatch_down', 'mrac_default')  # noisy runs first, clean ones on top
 _MRAC_SLOW = ('mrac_default', 'mrac_slow_reference')
+_FAILURE = ('arm_failure_joint3', 'arm_failure_joint3_notified')
 
 
 def _figure_specs() -> list[FigureSpec]:
@@ -498,6 +533,9 @@ def _figure_specs() -> list[FigureSpec]:
                    lambda L, r: input_overlay_figure(
                        _runs(L, _MRAC_ROBUST), 'Joint input: plant patterns and disturbance'),
                    'MRAC u for the plant patterns and disturbance'),
+        FigureSpec('arm_failure_error.png', _FAILURE,
+                   lambda L, r: failure_figure(*_runs(L, _FAILURE)),
+                   'Joint 3 fails mid-circle: tip error (failure and switch marked), torques'),
         FigureSpec('robust_mrac_slow_reference_input.png', _MRAC_SLOW,
                    lambda L, r: input_overlay_figure(
                        _runs(L, _MRAC_SLOW), 'Joint input: r = sin(0.05 pi t) (default) '

@@ -64,7 +64,8 @@ SPEC_SCENARIOS = (
        'mrac_slow_reference', 'mrac_mismatch_up', 'mrac_mismatch_down', 'mrac_disturbance',
        'mrac_mismatch_up_dist', 'mrac_pd'))
 """The scenario names of CONTROL_SPEC.md 3.1."""
-PAPER_SCENARIOS = SPEC_SCENARIOS + ('arm_fully_actuated',)
+PAPER_SCENARIOS = SPEC_SCENARIOS + ('arm_fully_actuated', 'arm_failure_joint3',
+                                    'arm_failure_joint3_notified', 'arm_failure_joint2')
 """The default selection: spec 3.1 and the fully actuated arm (where the catalogue has it)."""
 
 

@@ -78,6 +78,12 @@ REFERENCE_NAMES = {'arm': ARM_REFERENCE_NAMES, 'joint': JOINT_REFERENCE_NAMES}
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+# The node's own 1 kHz publishers keep a deeper history than a subscriber needs: a reliable
+# keep-last writer discards samples that a stalled reader (the recorder) has not acknowledged once
+# its history is full; 1000 samples are 1 s at 1 kHz (as the simulator's state publisher).
+PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
 REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -364,8 +370,8 @@ class ControllerNode(Node):
 
     def _make_interfaces(self) -> None:
         self._command_pub = self.create_publisher(Float64MultiArray, 'effort_commands',
-                                                  STATE_QOS)
-        self._state_pub = self.create_publisher(JointState, '~/state', STATE_QOS)
+                                                  PUBLISHER_QOS)
+        self._state_pub = self.create_publisher(JointState, '~/state', PUBLISHER_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # Raw: reading the CDR bytes costs about 3 us, rclpy's deserialization about 25 us.
         self.create_subscription(JointState, 'joint_states', self._on_state, STATE_QOS,

@@ -69,6 +69,14 @@
     lockstep.republish_period: 0.1
     # Publish the simulation time on /clock. Read-only.
     publish_clock: true
+    # Simulation time between two /clock messages (s), 0.0 .. 3600.0; 0.0: with every state.
+    # The demo uses 0.01: each /clock message costs every node on sim time a callback. Read-only.
+    clock_period: 0.0
+    # Start (state 0, realtime schedule) only once joint_states has this many matched
+    # subscriptions, 0 .. 1000; 0: start at once. Read-only.
+    wait_for_subscribers: 0
+    # Wall time between that condition and the start (s), 0.0 .. 60.0. Read-only.
+    subscriber_settle_time: 1.0
     # Publish the tip position on end_effector (arm only). Read-only.
     publish_end_effector: true
     # Frame of the end_effector point. Read-only.

@@ -1,85 +1,277 @@
 """
-Launch descriptions shared by the scenario launch files in ``launch/`` (needs ``launch_ros``).
+The demo's scenarios and their node parameters, shared by ``cli/demo.py`` and ``launch/``.
 
-Each ``launch/<scenario>.launch.py`` calls :func:`scenario_launch_description` with its model and
-law. Parameters come from the installed ``config/*.yaml`` files; launch arguments override
-the few that define a scenario. The trajectory node exits when its reference has ended (plus a
-settling time), and that exit shuts the whole launch down, so the recorder finalises its bag.
+Each scenario runs the four nodes (``simulator``, ``controller``, ``trajectory``, ``recorder``)
+with the installed ``config/<node>.yaml`` files plus the few overrides of
+:func:`node_parameters`: the model and law, the reference, the schedule (realtime or lockstep),
+the simulator's start condition and the end of the run. The trajectory node exits when its
+reference has ended (plus a settling time), and that exit ends the run, so the recorder finishes
+its bag. Importing this module needs neither ``launch`` nor rclpy; only
+:func:`scenario_launch_description` imports ``launch`` and ``launch_ros`` (used by the
+``launch/<scenario>.launch.py`` files, run with ``ros2 launch robust_adaptive_control ...``).
 """
 
+from __future__ import annotations
+
+from dataclasses import dataclass
 import os
+from pathlib import Path
+from typing import Any
 
-SCENARIOS = {
-    'arm_cartesian': {'model': 'arm', 'law': 'cartesian', 'reference': 'circle'},
-    'arm_pd': {'model': 'arm', 'law': 'pd', 'reference': 'circle'},
-    'joint_mrac': {'model': 'joint', 'law': 'mrac', 'reference': 'sine'},
-    'joint_pd': {'model': 'joint', 'law': 'pd', 'reference': 'sine'},
-}
+PACKAGE = 'robust_adaptive_control'
+NODES = ('recorder', 'trajectory', 'controller', 'simulator')
+"""Node names, in start order: the recorder first and the simulator last, so nothing is lost."""
+MODES = ('realtime', 'lockstep')
+SETTLE_TIME = 0.5  # s of simulation after the reference ends before the trajectory node exits
+START_SETTLE_TIME = 1.0  # s (wall) the simulator waits after its subscribers matched
+LAUNCH_SETTLE_TIME = 3.5  # s (wall): the same under ros2 launch, where nothing else waits
+LOCKSTEP_TIMEOUT = 30.0  # s (wall): controller state/reference timeouts in lockstep
+CLOCK_PERIOD = 0.01  # s of simulation time between /clock messages (100 Hz)
+REALTIME_PRIORITY = 20  # SCHED_FIFO priority of the simulator loop where permitted
+BUSY_WAIT_FIFO = 0.0003  # s polled per period under SCHED_FIFO (the kernel throttles more)
+BUSY_WAIT_NORMAL = 0.0  # s at normal priority: sleep (polling gains nothing on 2 cores)
 
 
-def _config(share: str, name: str) -> str:
-    return os.path.join(share, 'config', f'{name}.yaml')
-
-
-def scenario_launch_description(scenario: str, extra_simulator: dict | None = None,
-                                extra_controller: dict | None = None):
+@dataclass(frozen=True)
+class DemoScenario:
     """
-    Build the LaunchDescription of one scenario: simulator, controller, trajectory, recorder.
+    One scenario of the demo and of the launch files.
 
-    Launch arguments: ``mode`` (realtime|lockstep), ``record`` (true|false), ``bag`` (output
-    folder; default ``runs/<scenario>_<time>``), ``duration`` (s of reference; 0 = the config's).
-
-    :param scenario: a key of :data:`SCENARIOS`.
-    :param extra_simulator: parameter overrides for the simulator (e.g. a failure schedule).
-    :param extra_controller: parameter overrides for the controller.
+    :param name: the scenario name (``arm_cartesian``, ...), also the launch file's name.
+    :param model: plant model, ``arm`` or ``joint``.
+    :param law: control law, ``cartesian``, ``mrac`` or ``pd``.
+    :param reference: trajectory mode, ``circle`` (tip circle) or ``sine`` (MRAC input).
+    :param headless: the :mod:`robust_adaptive_control.scenarios` name of the same run.
+    :param duration: default length of the reference (s): one 5 s lap, or the 150 s of
+        spec 4.2.
     """
-    from ament_index_python.packages import get_package_share_directory
-    from launch.actions import DeclareLaunchArgument
-    from launch.actions import EmitEvent
-    from launch.actions import RegisterEventHandler
-    from launch.conditions import IfCondition
-    from launch.event_handlers import OnProcessExit
-    from launch.events import Shutdown
+
+    name: str
+    model: str
+    law: str
+    reference: str
+    headless: str
+    duration: float
+
+    @property
+    def run_time(self) -> float:
+        """Simulation time of a default run (s): the reference plus the settling time."""
+        return self.duration + SETTLE_TIME
+
+
+SCENARIOS: dict[str, DemoScenario] = {s.name: s for s in (
+    DemoScenario('arm_cartesian', 'arm', 'cartesian', 'circle', 'arm_default', 5.0),
+    DemoScenario('arm_pd', 'arm', 'pd', 'circle', 'arm_pd', 5.0),
+    DemoScenario('joint_mrac', 'joint', 'mrac', 'sine', 'mrac_default', 150.0),
+    DemoScenario('joint_pd', 'joint', 'pd', 'sine', 'mrac_pd', 150.0),
+)}
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """
+    How the realtime simulator holds its period (ignored in lockstep).
+
+    :param priority: SCHED_FIFO priority of the simulator loop, 0 for the normal scheduler.
+    :param busy_wait: part of each period that is polled rather than slept (s).
+    """
+
+    priority: int = 0
+    busy_wait: float = BUSY_WAIT_NORMAL
+
+    @classmethod
+    def for_priority(cls, priority: int) -> RealtimeSettings:
+        """Pair ``priority`` with its busy wait: short under SCHED_FIFO, none otherwise."""
+        return cls(priority, BUSY_WAIT_FIFO if priority > 0 else BUSY_WAIT_NORMAL)
+
+
+def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None = None,
+                    realtime: RealtimeSettings | None = None, record: bool = True,
+                    clock_period: float = CLOCK_PERIOD) -> dict[str, dict[str, Any]]:
+    """
+    Return the parameters each node gets on top of its ``config/<node>.yaml``.
+
+    - simulator: model, schedule, ``/clock`` every :data:`CLOCK_PERIOD` (the nodes on sim time
+      need no more, and each ``/clock`` message costs every such node a callback), and the start
+      condition: ``joint_states`` matched by the controller (and the recorder), then
+      :data:`START_SETTLE_TIME`; realtime priority and busy wait from ``realtime``.
+    - controller: law, model, sim time; in lockstep long wall-clock timeouts, since the run
+      waits for the slowest node and a timeout would publish an effort that answers no state.
+    - trajectory: the reference mode, starting at t = 0 of sim time, exiting
+      :data:`SETTLE_TIME` after ``duration`` s of reference.
+
+    :param scenario: the scenario.
+    :param mode: ``realtime`` or ``lockstep``.
+    :param duration: length of the reference (s); None for the scenario's.
+    :param realtime: realtime settings; None for the normal scheduler.
+    :param record: whether the recorder runs (it is one of the subscribers waited for).
+    :param clock_period: simulation time between two ``/clock`` messages (s); 0: every step.
+    :return: ``{node: {parameter: value}}`` for the nodes of :data:`NODES` (the recorder's
+        ``output`` is left to the caller).
+    :raises ValueError: an unknown mode or a duration that is not positive.
+    """
+    if mode not in MODES:
+        raise ValueError(f'mode must be one of {", ".join(MODES)} (got {mode!r})')
+    if duration is not None and not duration > 0.0:
+        raise ValueError(f'duration must be positive (got {duration} s)')
+    realtime = realtime or RealtimeSettings()
+    simulator = {'model': scenario.model, 'mode': mode, 'publish_clock': True,
+                 'clock_period': clock_period, 'wait_for_subscribers': 2 if record else 1,
+                 'subscriber_settle_time': START_SETTLE_TIME}
+    if mode == 'realtime':
+        simulator.update(realtime_priority=realtime.priority, busy_wait=realtime.busy_wait)
+    controller = {'law': scenario.law, 'model': scenario.model, 'use_sim_time': True}
+    if mode == 'lockstep':
+        controller.update(state_timeout=LOCKSTEP_TIMEOUT, reference_timeout=LOCKSTEP_TIMEOUT)
+    trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,
+                  'duration': float(duration or scenario.duration), 'settle_time': SETTLE_TIME,
+                  'use_sim_time': True}
+    return {'recorder': {}, 'trajectory': trajectory, 'controller': controller,
+            'simulator': simulator}
+
+
+def config_dir() -> Path:
+    """
+    Find the parameter files: the installed share folder, else the source tree's.
+
+    :return: the ``config`` folder holding ``<node>.yaml`` for every node.
+    :raises FileNotFoundError: neither exists.
+    """
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import PackageNotFoundError
+    except ImportError:
+        share = None
+    else:
+        try:
+            share = Path(get_package_share_directory(PACKAGE)) / 'config'
+        except (PackageNotFoundError, OSError):  # OSError: no AMENT_PREFIX_PATH at all
+            share = None
+    source = Path(__file__).resolve().parents[1] / 'config'
+    for folder in (share, source):
+        if folder is not None and (folder / 'simulator.yaml').is_file():
+            return folder
+    raise FileNotFoundError(f'no config folder with simulator.yaml: not installed ({share}) '
+                            f'and not in the source tree ({source})')
+
+
+def config_file(node: str) -> Path:
+    """Return ``config/<node>.yaml`` (see :func:`config_dir`)."""
+    return config_dir() / f'{node}.yaml'
+
+
+def _nodes_for(context: Any, scenario: str) -> list[Any]:
+    """OpaqueFunction body: the nodes with the launch arguments' values, and the end rules."""
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
+    spec = SCENARIOS[scenario]
+    mode = LaunchConfiguration('mode').perform(context)
+    record = LaunchConfiguration('record').perform(context).lower() == 'true'
+    duration = float(LaunchConfiguration('duration').perform(context))
+    priority = int(LaunchConfiguration('realtime_priority').perform(context))
+    overrides = node_parameters(spec, mode, duration=duration if duration > 0.0 else None,
+                                realtime=RealtimeSettings.for_priority(priority), record=record)
+    # Nodes started together discover each other within Fast DDS's 3 s announcement period:
+    # the recorder may see the controller's topics that late, so the simulator waits longer.
+    overrides['simulator']['subscriber_settle_time'] = LAUNCH_SETTLE_TIME
+    overrides['recorder']['output'] = (LaunchConfiguration('bag').perform(context)
+                                       or os.path.join('runs', f'{scenario}_bag'))
+    nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
+                        parameters=[str(config_file(name)), overrides[name]])
+             for name in NODES if record or name != 'recorder'}
+    return [*nodes.values(), *_end_rules(nodes)]
+
+
+def _end_rules(nodes: dict[str, Any]) -> list[Any]:
+    """
+    Stop simulator and controller when the trajectory exits; end the launch when they exit.
+
+    The recorder is stopped last (by the shutdown), so it records the last states. Once the
+    reference has ended, the shutdown waits for both the simulator and the controller: a second
+    SIGINT while a node shuts down would end it abruptly. Before that, any node that exits ends
+    the launch at once, with its name in the reason.
+    """
+    import signal as signals
+
+    from launch.actions import EmitEvent
+    from launch.actions import RegisterEventHandler
+    from launch.event_handlers import OnProcessExit
+    from launch.events import matches_action
+    from launch.events import Shutdown
+    from launch.events.process import SignalProcess
+
+    stopping = ('simulator', 'controller')
+    state: dict[str, Any] = {'ended': False, 'exited': set(), 'shutdown': False}
+
+    def shutdown(reason: str) -> list[Any]:
+        # Once: a second Shutdown would send the nodes still stopping a second SIGINT.
+        if state['shutdown']:
+            return []
+        state['shutdown'] = True
+        return [EmitEvent(event=Shutdown(reason=reason))]
+
+    def end_of_reference(event: Any, context: Any) -> list[Any]:
+        if event.returncode != 0 or state['shutdown']:
+            return shutdown(f'the trajectory node exited with status {event.returncode}')
+        state['ended'] = True
+        return [EmitEvent(event=SignalProcess(signal_number=signals.SIGINT,
+                                              process_matcher=matches_action(nodes[name])))
+                for name in stopping]
+
+    def node_exit(name: str) -> Any:
+        def on_exit(event: Any, context: Any) -> list[Any]:
+            state['exited'].add(name)
+            if state['ended'] and name in stopping:
+                if not set(stopping) <= state['exited']:
+                    return []
+                return shutdown('the reference has ended')
+            return shutdown(f'the {name} node exited with status {event.returncode}')
+        return on_exit
+
+    rules = [RegisterEventHandler(OnProcessExit(target_action=nodes['trajectory'],
+                                                on_exit=end_of_reference))]
+    rules += [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=node_exit(name)))
+              for name, node in nodes.items() if name != 'trajectory']
+    return rules
+
+
+def scenario_launch_description(scenario: str) -> Any:
+    """
+    Build the LaunchDescription of one scenario: recorder, trajectory, controller, simulator.
+
+    Launch arguments: ``mode`` (realtime | lockstep), ``record`` (true | false), ``bag``
+    (output folder, must not exist; default ``runs/<scenario>_bag``), ``duration`` (s of
+    reference; 0 = the scenario's), ``realtime_priority`` (SCHED_FIFO priority of the
+    simulator, 0 = normal scheduler). The trajectory node's exit (the end of the reference)
+    stops the simulator and the controller with SIGINT; once both have exited the launch shuts
+    down, which stops the recorder (it finishes its bag). Any other node's exit shuts the
+    launch down at once.
+
+    :param scenario: a key of :data:`SCENARIOS`.
+    :return: the ``launch.LaunchDescription``.
+    """
+    from launch.actions import DeclareLaunchArgument
+    from launch.actions import OpaqueFunction
+
     from launch import LaunchDescription
 
+    if scenario not in SCENARIOS:
+        raise ValueError(f'unknown scenario {scenario!r}; choose one of {list(SCENARIOS)}')
     spec = SCENARIOS[scenario]
-    share = get_package_share_directory('robust_adaptive_control')
-    mode = LaunchConfiguration('mode')
-    args = [
-        DeclareLaunchArgument('mode', default_value='realtime',
+    return LaunchDescription([
+        DeclareLaunchArgument('mode', default_value='realtime', choices=list(MODES),
                               description='simulator schedule: realtime or lockstep'),
-        DeclareLaunchArgument('record', default_value='true',
+        DeclareLaunchArgument('record', default_value='true', choices=['true', 'false'],
                               description='record every topic of the run to an MCAP bag'),
-        DeclareLaunchArgument('bag', default_value=os.path.join('runs', f'{scenario}_bag'),
-                              description='output bag folder (must not exist yet)'),
-    ]
-    sim_time = {'use_sim_time': True}
-    simulator = Node(
-        package='robust_adaptive_control', executable='simulator', name='simulator',
-        output='screen',
-        parameters=[_config(share, 'simulator'),
-                    {'model': spec['model'], 'mode': mode, 'publish_clock': True,
-                     **(extra_simulator or {})}])
-    controller = Node(
-        package='robust_adaptive_control', executable='controller', name='controller',
-        output='screen',
-        parameters=[_config(share, 'controller'),
-                    {'law': spec['law'], 'model': spec['model'], **sim_time,
-                     **(extra_controller or {})}])
-    trajectory = Node(
-        package='robust_adaptive_control', executable='trajectory', name='trajectory',
-        output='screen',
-        parameters=[_config(share, 'trajectory'),
-                    {'mode': spec['reference'], 'start_time': 0.0, 'exit_when_done': True,
-                     **sim_time}])
-    recorder = Node(
-        package='robust_adaptive_control', executable='recorder', name='recorder',
-        output='screen', condition=IfCondition(LaunchConfiguration('record')),
-        parameters=[_config(share, 'recorder'), {'output': LaunchConfiguration('bag')}])
-    stop_at_end = RegisterEventHandler(OnProcessExit(
-        target_action=trajectory,
-        on_exit=[EmitEvent(event=Shutdown(reason='the reference has ended'))]))
-    return LaunchDescription([*args, recorder, trajectory, controller, simulator, stop_at_end])
+        DeclareLaunchArgument('bag', default_value='',
+                              description=f'output bag folder (must not exist yet); empty: '
+                                          f'runs/{scenario}_bag'),
+        DeclareLaunchArgument('duration', default_value='0.0',
+                              description=f'seconds of reference; 0: {spec.duration:g} s'),
+        DeclareLaunchArgument('realtime_priority', default_value='0',
+                              description='SCHED_FIFO priority of the realtime simulator '
+                                          '(needs root or an rtprio limit); 0: normal '
+                                          'scheduler'),
+        OpaqueFunction(function=lambda context: _nodes_for(context, scenario)),
+    ])

@@ -234,6 +234,82 @@ def test_lockstep_ignores_malformed_commands(make_node, executor, spin):
     assert probe.distinct()[2 * MS][2] == (0.25, 0.0, 0.0)
 
 
+@pytest.mark.ros
+def test_lockstep_start_waits_for_the_subscribers(make_node, executor, spin):
+    # The simulator alone: with nobody on joint_states it publishes nothing, not even state 0.
+    sim = make_node(SimulatorNode, parameter_overrides=[
+        Parameter('mode', value='lockstep'), Parameter('wait_for_subscribers', value=1),
+        Parameter('subscriber_settle_time', value=0.3)])
+    end = time.monotonic() + 0.5
+    spin(executor, lambda: time.monotonic() > end, 5.0)
+    assert not sim.ready
+    assert sim.published == {'joint_states': 0, '/clock': 0, 'end_effector': 0}
+    probe = make_node(Probe, limit=3)
+    spin(executor, lambda: connected(sim, probe), 10.0, 'probe and simulator connected')
+    probe.policy = arm_command
+    spin(executor, lambda: len(probe.distinct()) >= 4 and len(probe.clocks) >= 4
+         and len(probe.tips) >= 4, 20.0, 'states 0 .. 3 with their clock and tip')
+    assert sim.ready
+    assert list(probe.distinct()) == [0, MS, 2 * MS, 3 * MS]
+    # /clock and end_effector went out once per state, the first ones included.
+    assert [conversions.time_to_ns(msg.clock) for msg in probe.clocks] == [0, MS, 2 * MS, 3 * MS]
+    assert len(probe.tips) == 4
+
+
+@pytest.mark.ros
+def test_realtime_start_waits_for_the_subscribers(make_node, executor, spin):
+    sim = make_node(SimulatorNode, parameter_overrides=[
+        Parameter('mode', value='realtime'), Parameter('wait_for_subscribers', value=1),
+        Parameter('subscriber_settle_time', value=0.3), Parameter('busy_wait', value=0.0)])
+    probe = make_node(Probe)
+    sim.run(executor, until=lambda: len(probe.states) >= 100)
+    # Every state from state 0 on reached the probe: the schedule started after the match.
+    assert [stamp for stamp, *_ in probe.states][:100] == [k * MS for k in range(100)]
+
+
+@pytest.mark.ros
+def test_run_returns_while_still_waiting(make_node, executor):
+    sim = make_node(SimulatorNode, parameter_overrides=[
+        Parameter('mode', value='realtime'), Parameter('wait_for_subscribers', value=5)])
+    end = time.monotonic() + 0.3
+    sim.run(executor, until=lambda: time.monotonic() > end)
+    assert not sim.ready and sim.step == 0 and sim.published['joint_states'] == 0
+
+
+@pytest.mark.ros
+def test_clock_period_publishes_clock_with_every_nth_state(make_node, executor, spin):
+    steps = 12
+    sim, probe = make_pair(make_node, executor, spin, {
+        'mode': 'lockstep', 'clock_period': 0.005, 'wait_for_subscribers': 1,
+        'subscriber_settle_time': 0.3}, arm_command, steps)
+    run_lockstep(executor, spin, probe, steps)
+    # round(0.005 s * 1000 Hz) = 5: the states of steps 0, 5 and 10.
+    assert [conversions.time_to_ns(msg.clock) for msg in probe.clocks] == [0, 5 * MS, 10 * MS]
+    assert sim.parameters.config.clock_steps == 5
+
+
+@pytest.mark.ros
+def test_summary_counts_every_published_message(make_node, executor, spin):
+    steps = 10
+    # A long re-publish period: no re-publication lands between the count and the check.
+    sim, probe = make_pair(make_node, executor, spin, {
+        'mode': 'lockstep', 'wait_for_subscribers': 1, 'subscriber_settle_time': 0.3,
+        'lockstep.republish_period': 5.0}, arm_command, steps)
+    run_lockstep(executor, spin, probe, steps)
+    counts = dict(item.split('=', 1) for item in sim.summary().split())
+    spin(executor, lambda: len(probe.states) >= int(counts['joint_states']), 10.0, 'all states')
+    assert counts['steps'] == str(steps) and sim.step == steps
+    assert sim.sim_time == pytest.approx(steps * 1e-3, abs=1e-15)
+    # Every published message reached the probe: states (re-publications included), clock, tip.
+    assert int(counts['joint_states']) == steps + 1 + int(counts['republished'])
+    assert int(counts['joint_states']) == len(probe.states)
+    assert counts['/clock'] == counts['end_effector'] == str(steps + 1)
+    assert len(probe.clocks) == len(probe.tips) == steps + 1
+    assert counts['commands_accepted'] == str(steps) and counts['commands_rejected'] == '0'
+    assert {'overruns', 'period_error_p50_us', 'period_error_p99_us',
+            'period_error_max_us'} <= set(counts)
+
+
 def test_command_problem_sentences():
     names = ('joint1', 'joint2')
     assert simulator_node.command_problem((1.0, 2.0), names) is None
@@ -470,6 +546,7 @@ def test_process_runs_and_shuts_down_cleanly(make_node, executor, spin, mode, si
             child.communicate()
     assert child.returncode == 0, err
     assert 'Traceback' not in err
+    assert 'final counts: steps=' in err  # the counters, logged when the run ends
 
 
 def test_process_refuses_bad_parameters():

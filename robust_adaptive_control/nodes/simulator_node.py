@@ -36,6 +36,7 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -73,12 +74,20 @@ DEFAULT_ARM_Q0 = (-2.580140987918031, 2.105483561205754, 1.5707963267948966)
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+# The simulator's own state publishers keep a deeper history than a subscriber needs: a reliable
+# keep-last writer discards samples a slow reader has not acknowledged once its history is full,
+# so a recorder that stalls for 30 ms (measured in the demo's lockstep runs on 2 CPUs, 1300
+# steps/s) lost 41 states with depth 10. 1000 states = 1 s at 1 kHz; the memory is ~0.2 MB.
+STATE_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
 # Depth 1: only the newest command may ever be applied; a backlog is never replayed.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-# rclpy's time source subscribes best effort, depth 1: compatible with a reliable writer.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+# rclpy's time source subscribes best effort, depth 1: compatible with a reliable writer; the
+# writer keeps 100 for the recorder (1 s at the demo's 100 Hz /clock).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 # Transient local: a late subscriber (ros2 topic echo, the recorder) gets the latest status.
@@ -87,6 +96,8 @@ STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 STATUS_PERIOD = 1.0  # s of wall time between ~/status messages
+START_CHECK_PERIOD = 0.02  # s of wall time between two checks of wait_for_subscribers
+WAIT_REPORT_PERIOD = 5.0  # s of wall time between two 'still waiting' lines
 # No executor work is started closer than this to a realtime deadline (s): a callback started
 # later could delay the step (one command callback costs about 0.1-0.2 ms here).
 CALLBACK_GUARD = 2.5e-4
@@ -181,6 +192,20 @@ def parameter_table() -> list[ParamSpec]:
                   'wall time)', read_only=True, range=(0.01, 10.0)),
         ParamSpec('publish_clock', True, 'publish the simulation time on /clock',
                   read_only=True),
+        ParamSpec('clock_period', 0.0,
+                  'simulation time between two /clock messages (s): /clock goes out with the '
+                  'states whose step is a multiple of round(clock_period * rate); 0 (or less '
+                  'than a step) publishes it with every state', read_only=True,
+                  range=(0.0, 3600.0)),
+        ParamSpec('wait_for_subscribers', 0,
+                  'start (publish state 0, start the realtime schedule) only once joint_states '
+                  'has at least this many matched subscriptions, then after '
+                  'subscriber_settle_time, so that no listener misses the first states; 0 '
+                  'starts at once', read_only=True, range=(0, 1000)),
+        ParamSpec('subscriber_settle_time', 1.0,
+                  'wall time between the wait_for_subscribers condition being met and the '
+                  'start (s): lets every listener finish matching its other topics (the first '
+                  'messages after a match can be lost)', read_only=True, range=(0.0, 60.0)),
         ParamSpec('publish_end_effector', True,
                   'publish the tip position on end_effector (arm only)', read_only=True),
         ParamSpec('frame_id', 'base_link', 'frame of the end_effector point (the arm base)',
@@ -268,6 +293,9 @@ class SimulatorConfig:
     publish_clock: bool
     publish_end_effector: bool
     frame_id: str
+    clock_period: float = 0.0
+    wait_for_subscribers: int = 0
+    settle_time: float = 1.0
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> SimulatorConfig:
@@ -296,7 +324,10 @@ class SimulatorConfig:
             republish_period=float(values['lockstep.republish_period']),
             publish_clock=bool(values['publish_clock']),
             publish_end_effector=bool(values['publish_end_effector']) and model == 'arm',
-            frame_id=str(values['frame_id']))
+            frame_id=str(values['frame_id']),
+            clock_period=float(values['clock_period']),
+            wait_for_subscribers=int(values['wait_for_subscribers']),
+            settle_time=float(values['subscriber_settle_time']))
         config.make_plant()
         return config
 
@@ -304,6 +335,11 @@ class SimulatorConfig:
     def dt(self) -> float:
         """Step (s)."""
         return 1.0 / self.rate
+
+    @property
+    def clock_steps(self) -> int:
+        """Steps between two /clock messages (at least 1)."""
+        return max(1, round(self.clock_period * self.rate))
 
     @property
     def hold_steps(self) -> int:
@@ -432,6 +468,7 @@ class SimulatorNode(Node):
         self._actuated_names = tuple(config.joint_names[i] for i in self._plant.actuated)
         self._zero_command = (0.0,) * len(self._actuated_names)
         self._hold_steps = config.hold_steps
+        self._clock_steps = config.clock_steps
         self._init_counters()
         self._init_messages(config)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -441,11 +478,62 @@ class SimulatorNode(Node):
         self.create_timer(STATUS_PERIOD, self.publish_status, clock=steady)
         if self._lockstep:
             self.create_timer(config.republish_period, self._republish, clock=steady)
-            self._publish_state()
-        self.publish_status()
         self.get_logger().info(
             f'{config.model} model, {config.mode} at {config.rate:g} Hz; commands for '
             f'{", ".join(self._actuated_names)}')
+        self._start_timer = None
+        if config.wait_for_subscribers > 0:
+            self._start_timer = self.create_timer(START_CHECK_PERIOD, self._check_start,
+                                                  clock=steady)
+            self.get_logger().info(
+                f'waiting for {config.wait_for_subscribers} subscriber(s) of joint_states '
+                f'before the start')
+        else:
+            self._set_ready()
+        self.publish_status()
+
+    @property
+    def step(self) -> int:
+        """The current step k (state k is the newest one published)."""
+        return self._plant.k
+
+    @property
+    def sim_time(self) -> float:
+        """The simulation time of the current state, t_k = k dt (s)."""
+        return self._plant.t
+
+    @property
+    def ready(self) -> bool:
+        """True once the start condition holds (``wait_for_subscribers``, settle time)."""
+        return self._ready
+
+    def _check_start(self) -> None:
+        """Start-check timer: wait_for_subscribers met, then the settle time passed."""
+        config = self.parameters.config
+        now = time.monotonic()
+        count = self._state_pub.get_subscription_count()
+        if count < config.wait_for_subscribers:
+            self._matched_at = None
+            if now - self._wait_reported >= WAIT_REPORT_PERIOD:
+                self._wait_reported = now
+                self.get_logger().info(
+                    f'still waiting: joint_states has {count} of '
+                    f'{config.wait_for_subscribers} subscriber(s)')
+            return
+        if self._matched_at is None:
+            self._matched_at = now
+            self.get_logger().info(
+                f'joint_states has {count} subscriber(s); starting in {config.settle_time:g} s')
+        if now - self._matched_at >= config.settle_time:
+            self._set_ready()
+
+    def _set_ready(self) -> None:
+        """Start: lockstep publishes state 0 now; realtime's :meth:`run` anchors on it."""
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+        self._ready = True
+        if self._lockstep:
+            self._publish_state()
 
     def _init_counters(self) -> None:
         self._command: tuple[float, ...] | None = None
@@ -463,15 +551,20 @@ class SimulatorNode(Node):
         self._last_publish = time.monotonic()
         self._t0 = time.perf_counter()
         self._k0 = 0
+        self._ready = False
+        self._matched_at: float | None = None
+        self._wait_reported = time.monotonic()
+        self.published = {'joint_states': 0, '/clock': 0, 'end_effector': 0}
 
     def _init_messages(self, config: SimulatorConfig) -> None:
         self._state_msg = conversions.joint_state_message(config.joint_names)
-        self._state_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
+        self._state_pub = self.create_publisher(JointState, 'joint_states',
+                                                STATE_PUBLISHER_QOS)
         self._clock_msg = conversions.clock_message()
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if config.publish_clock else None)
         self._tip_msg = conversions.point_stamped_message(config.frame_id)
-        self._tip_pub = (self.create_publisher(PointStamped, 'end_effector', STATE_QOS)
+        self._tip_pub = (self.create_publisher(PointStamped, 'end_effector', STATE_PUBLISHER_QOS)
                          if self._tip is not None else None)
         self._status_msg = DiagnosticStatus(
             name=self.get_fully_qualified_name(), hardware_id=f'{config.model} simulator',
@@ -514,19 +607,26 @@ class SimulatorNode(Node):
         positions = plant.positions
         conversions.fill_joint_state(self._state_msg, stamp, positions, plant.velocities,
                                      plant.applied)
+        published = self.published
         self._state_pub.publish(self._state_msg)
-        if self._clock_pub is not None:
+        published['joint_states'] += 1
+        if self._clock_pub is not None and plant.k % self._clock_steps == 0:
             self._clock_pub.publish(conversions.fill_clock(self._clock_msg, stamp))
+            published['/clock'] += 1
         if self._tip_pub is not None:
             x, y = self._tip(positions)
             self._tip_pub.publish(conversions.fill_point_stamped(self._tip_msg, stamp, x, y))
+            published['end_effector'] += 1
         self._last_publish = time.monotonic()
 
     def _republish(self) -> None:
+        if not self._ready:
+            return
         waited = time.monotonic() - self._last_publish
         if waited < 0.5 * self.parameters.config.republish_period:
             return
         self._state_pub.publish(self._state_msg)
+        self.published['joint_states'] += 1
         self.republished += 1
         if self._stalled():
             self.get_logger().warning(
@@ -542,18 +642,49 @@ class SimulatorNode(Node):
         """
         Run the simulation with ``executor`` (which must hold this node) until shutdown.
 
-        Realtime: the paced loop (state 0 at once, then one step per deadline). Lockstep:
-        spin the executor; the callbacks do the stepping.
+        Realtime: the paced loop (state 0 at once, then one step per deadline), once the
+        start condition holds (``wait_for_subscribers``). Lockstep: spin the executor; the
+        callbacks do the stepping. When it returns, the counters (:meth:`summary`) are logged.
 
         :param executor: executor to serve the callbacks with (any kind).
         :param until: optional stop condition, checked once per step (realtime) or per
             executor wake-up (lockstep).
         """
         done = until if until is not None else (lambda: False)
-        if self._lockstep:
-            while self.context.ok() and not done():
-                executor.spin_once(timeout_sec=0.1)
-            return
+        try:
+            if self._lockstep:
+                while params.running(self) and not done():
+                    executor.spin_once(timeout_sec=0.1)
+                return
+            while not self._ready and params.running(self) and not done():
+                executor.spin_once(timeout_sec=START_CHECK_PERIOD)
+            if self._ready:
+                self._run_realtime(executor, done)
+        finally:
+            # After a SIGINT the context is gone and the node's logger could not publish to
+            # /rosout any more: log under a name that is not a node's.
+            get_logger(f'{self.get_name()}.summary').info(f'final counts: {self.summary()}')
+
+    def summary(self) -> str:
+        """
+        Return the run's counters as ``key=value`` pairs (logged when :meth:`run` returns).
+
+        Keys: ``steps`` (k), ``joint_states``, ``/clock`` and ``end_effector`` (messages
+        published, re-publications included), ``republished``, ``commands_accepted``,
+        ``commands_rejected``, ``overruns``, ``period_error_p50_us``, ``period_error_p99_us``,
+        ``period_error_max_us``.
+        """
+        errors = self.period_errors
+        values = {'steps': self._plant.k, **self.published, 'republished': self.republished,
+                  'commands_accepted': self.accepted, 'commands_rejected': self.rejected,
+                  'overruns': self.overruns,
+                  'period_error_p50_us': round(errors.percentile(50.0) * 1e6),
+                  'period_error_p99_us': round(errors.percentile(99.0) * 1e6),
+                  'period_error_max_us': round(errors.max * 1e6)}
+        return ' '.join(f'{key}={value}' for key, value in values.items())
+
+    def _run_realtime(self, executor: Executor, done: Callable[[], bool]) -> None:
+        """Run the paced loop: state 0 at once, then one step per deadline until ``done``."""
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()
@@ -562,7 +693,7 @@ class SimulatorNode(Node):
         try:
             self._raise_priority()
             self._anchor()
-            while self.context.ok() and not done():
+            while params.running(self) and not done():
                 self._realtime_step(executor)
         finally:
             os.sched_setscheduler(0, *scheduler)
@@ -643,6 +774,9 @@ class SimulatorNode(Node):
             throttle_duration_sec=THROTTLE)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._start_timer is not None:
+            self._start_timer.cancel()  # a reset before the start starts the run
+        self._ready = True
         self._plant = self.parameters.config.make_plant()
         self._command = None
         self._timed_out = False
@@ -662,6 +796,8 @@ class SimulatorNode(Node):
             self.get_logger().info(f'{", ".join(later)} will apply at the next ~/reset')
 
     def _command_state(self) -> str:
+        if not self._ready:
+            return 'waiting_for_subscribers'
         if self._lockstep:
             return 'stalled' if self._stalled() else 'lockstep'
         if self._command is None:

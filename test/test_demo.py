@@ -1,0 +1,433 @@
+"""
+End-to-end tests of the demo (issue 6): the nodes over DDS, stopped at the end, the bag analysed.
+
+Each run is the ``demo`` command itself, in a subprocess, on this test run's ROS domain: four
+node processes in lockstep (deterministic), for a short scenario of each law: the 5 s circle
+with the Cartesian law and with the PD baseline (arm), and the first 25 s of the sine with the
+MRAC and with the PD baseline (joint; the full 150 s takes about 2 minutes in lockstep over DDS,
+about 1300 steps per second here). From the bag each run recorded:
+
+- the metrics meet the acceptance bands of CONTROL_SPEC.md section 5 (analysis/bands.py): all
+  bands of ``arm_default`` and the PD-against-adaptive ratio of ``arm_pd``; for the 25 s MRAC
+  window the bands that the window decides (model amplitudes, input peak, the error peak of
+  about 0.29 rad near t = 24 s and its time, bounded gains; not the RMS over t >= 20 s, the
+  error after 100 s or the final k2, which need the whole run);
+- every message the simulator published is in the bag (its own counters against the bag's);
+- the metrics equal those of the headless core run (``scenarios.run_scenario``) of the same
+  scenario and length: measured agreement 2e-10 absolute (arm; the torque peak), up to 1.4e-8
+  absolute and 1.1e-8 relative (joint; the MRAC input peak); checked to rtol 1e-6, atol 1e-9.
+
+Also: one composed run (all nodes in one process on one executor), one short realtime run (the
+default set-up), and runs whose controller or recorder is killed mid-run (SIGKILL): the demo
+stops the others, names the dead node, exits 1, and the bag is still readable (recovered when
+the recorder died). The lockstep runs are shared by the tests of this module (module-scoped);
+about 2.5 minutes in all on the 2-core machine.
+"""
+
+from dataclasses import dataclass
+from functools import cached_property
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from robust_adaptive_control.analysis.bands import Band
+from robust_adaptive_control.analysis.bands import BANDS
+from robust_adaptive_control.analysis.bands import evaluate_bands
+from robust_adaptive_control.analysis.bands import failures
+from robust_adaptive_control.analysis.bands import supplementary_metrics
+from robust_adaptive_control.analysis.metrics import metrics
+from robust_adaptive_control.cli import demo
+from robust_adaptive_control.cli.analyze import analyze_log
+from robust_adaptive_control.launch_common import config_file
+from robust_adaptive_control.launch_common import SCENARIOS
+from robust_adaptive_control.recording.bag_reader import message_counts
+from robust_adaptive_control.scenarios import run_scenario
+
+DT = 1e-3
+MRAC_WINDOW = 25.0  # s of reference: holds the largest error peak (0.293 rad at t = 24.1 s)
+LOCKSTEP = {'arm_cartesian': (), 'arm_pd': (), 'joint_mrac': ('--duration', str(MRAC_WINDOW)),
+            'joint_pd': ('--duration', str(MRAC_WINDOW))}
+DEMO_TIMEOUT = 300.0  # s for one run (a lockstep 25 s window takes about 30 s here)
+# Bag against headless metrics. Measured: arm 4e-11 relative / 2e-10 absolute (the torque
+# peak); joint 3e-16, once 1.1e-8 / 1.4e-8 (the MRAC input peak: analyze paired a command with
+# the neighbouring state, as it pairs by the recorder's log order; docs/demo.md).
+RTOL, ATOL = 1e-6, 1e-9
+# The MRAC bands that a 25 s window decides (the others need the whole 150 s run).
+MRAC_WINDOW_BANDS = ('model_amplitude', 'model_rate_amplitude', 'input_peak',
+                     'error_max_overall', 'error_peak_time', 'gains_abs_max')
+
+
+@dataclass
+class DemoRun:
+    """One finished ``demo`` command: exit status, output, and its run folder."""
+
+    code: int
+    stdout: str
+    stderr: str
+    output: Path
+    scenario: str
+
+    @cached_property
+    def record(self) -> dict:
+        """The run's ``metrics.json`` object."""
+        return json.loads((self.output / 'metrics.json').read_text())[self.scenario]
+
+    @property
+    def bag(self) -> Path:
+        """The bag that was analysed."""
+        return Path(self.record['bag'])
+
+    def analysed(self) -> dict:
+        """Read the bag again: its metrics plus the supplementary ones the bands need."""
+        arm_yaml = config_file('simulator') if SCENARIOS[self.scenario].model == 'arm' else None
+        log, values = analyze_log(self.bag, model=SCENARIOS[self.scenario].model,
+                                  arm_yaml=arm_yaml)
+        return {**values, **supplementary_metrics(log)}
+
+
+def start_demo(output: Path, *args: str) -> subprocess.Popen:
+    """Start ``demo`` in a session of its own (so a hung run can be killed with its nodes)."""
+    return subprocess.Popen(
+        [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--output', str(output),
+         '--no-figures', *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+
+
+def finish_demo(proc: subprocess.Popen, output: Path, scenario: str) -> DemoRun:
+    """Wait for ``demo``; kill its whole session if it hangs."""
+    try:
+        out, err = proc.communicate(timeout=DEMO_TIMEOUT)
+    except subprocess.TimeoutExpired as timeout:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s:\n{out}\n{err}'
+                             ) from timeout
+    return DemoRun(proc.returncode, out, err, output, scenario)
+
+
+class Runs:
+    """The module's demo runs, each made once, when a test first needs it."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self._runs: dict[str, DemoRun] = {}
+
+    def get(self, key: str, scenario: str, *args: str) -> DemoRun:
+        """Run ``demo --scenario <scenario> <args>`` once under the name ``key``."""
+        if key not in self._runs:
+            output = self.root / key
+            proc = start_demo(output, '--scenario', scenario, *args)
+            self._runs[key] = finish_demo(proc, output, scenario)
+        return self._runs[key]
+
+    def lockstep(self, scenario: str) -> DemoRun:
+        """Return the lockstep run of a scenario (separate processes)."""
+        return self.get(f'lockstep_{scenario}', scenario, '--lockstep', *LOCKSTEP[scenario])
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory) -> Runs:
+    return Runs(tmp_path_factory.mktemp('demo'))
+
+
+def assert_succeeded(run: DemoRun) -> None:
+    assert run.code == 0, f'demo exited with {run.code}:\n{run.stdout}\n{run.stderr}'
+    assert 'the reference has ended' in run.stderr
+    assert run.record['ended'] is True and run.record['failure'] is None
+
+
+def assert_simulator_topics_complete(run: DemoRun) -> None:
+    """Every message the simulator published is in the bag; so is every step 0 .. K."""
+    table = run.record['published_and_recorded']
+    counts = run.record['simulator_counts']
+    topics = ['/joint_states', '/clock'] + (['/end_effector'] if run.record['model'] == 'arm'
+                                            else [])
+    for topic in topics:
+        assert table[topic]['published'] == table[topic]['recorded'], (topic, table)
+        assert table[topic]['published'] > 0
+    assert run.record['unrecorded_messages'] == 0
+    assert table['/joint_states']['published'] == counts['steps'] + 1 + counts['republished']
+    assert run.record['control_steps'] == counts['steps'] + 1  # stamps 0 .. K, none missing
+    assert message_counts(run.bag) == {t: row['recorded'] for t, row in table.items()}
+
+
+def assert_controller_topics_complete(run: DemoRun) -> None:
+    """Every answer of the controller is in the bag: one per step, the last one included."""
+    table = run.record['published_and_recorded']
+    counts = run.record['simulator_counts']
+    # Lockstep: the simulator accepted one command per step, and the controller answered the
+    # last state too (after the simulator's stop): K + 1 answers on each topic.
+    assert counts['commands_accepted'] == counts['steps']
+    assert table['/effort_commands']['recorded'] == counts['steps'] + 1, table
+    assert table['/controller/state']['recorded'] == counts['steps'] + 1, table
+    assert run.record['missed_steps'] == 0
+
+
+def assert_matches_headless(run: DemoRun) -> None:
+    spec = SCENARIOS[run.scenario]
+    steps = run.record['control_steps']
+    headless = metrics(run_scenario(spec.headless, duration=steps * DT))
+    for key, expected in headless.items():
+        got = run.record[key]
+        if expected is None:
+            assert got is None, key
+            continue
+        assert_allclose(np.asarray(got, dtype=float), np.asarray(expected, dtype=float),
+                        rtol=RTOL, atol=ATOL, err_msg=key)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', list(LOCKSTEP))
+def test_lockstep_run_ends_and_reports_its_set_up(runs, scenario):
+    run = runs.lockstep(scenario)
+    assert_succeeded(run)
+    spec = SCENARIOS[scenario]
+    record = run.record
+    assert (record['scenario'], record['law'], record['model']) == (spec.name, spec.law,
+                                                                    spec.model)
+    assert (record['mode'], record['processes'], record['rate']) == ('lockstep', 'separate',
+                                                                     1000.0)
+    assert record['reference_duration'] == (MRAC_WINDOW if spec.model == 'joint' else 5.0)
+    assert f'scenario  {scenario}: {spec.law} law on the {spec.model}' in run.stdout
+    assert 'lockstep at 1000 Hz, four processes' in run.stdout
+    assert 'control_steps' in run.stdout and 'published' in run.stdout
+    for name in ('recorder', 'trajectory', 'controller', 'simulator'):
+        assert (run.output / 'logs' / f'{name}.log').is_file()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', list(LOCKSTEP))
+def test_every_node_stops_on_sigint(runs, scenario):
+    # A node that needed SIGTERM or SIGKILL is reported as a note: there must be none.
+    run = runs.lockstep(scenario)
+    assert run.record['notes'] == [], run.record['notes']
+    assert 'note:' not in run.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', list(LOCKSTEP))
+def test_bag_holds_every_message_the_simulator_published(runs, scenario):
+    assert_simulator_topics_complete(runs.lockstep(scenario))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', list(LOCKSTEP))
+def test_bag_holds_every_answer_of_the_controller(runs, scenario):
+    assert_controller_topics_complete(runs.lockstep(scenario))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('scenario', list(LOCKSTEP))
+def test_bag_metrics_equal_the_headless_run(runs, scenario):
+    assert_matches_headless(runs.lockstep(scenario))
+
+
+@pytest.mark.ros
+def test_arm_runs_meet_the_acceptance_bands(runs):
+    adaptive = runs.lockstep('arm_cartesian').analysed()
+    pd = runs.lockstep('arm_pd').analysed()
+    results = evaluate_bands({'arm_default': adaptive, 'arm_pd': pd})
+    # Every arm_default band, and arm_pd's RMS error at least 3 times the adaptive law's.
+    assert len(results) == len(BANDS['arm_default']) + 1
+    assert failures(results) == [], [r.to_dict() for r in failures(results)]
+    # The demo printed the same bands for its full-length run.
+    assert all(row['passed'] for row in runs.lockstep('arm_cartesian').record['bands'])
+
+
+@pytest.mark.ros
+def test_mrac_window_meets_its_acceptance_bands(runs):
+    rows = [row for row in BANDS['mrac_default'] if row[0] in MRAC_WINDOW_BANDS]
+    assert len(rows) == len(MRAC_WINDOW_BANDS)
+    # The PD baseline: the same reference model, and a bounded input (spec 5: below 2 N m).
+    pd_rows = [row for row in rows if row[0].startswith('model_')]
+    pd_rows += [row for row in BANDS['mrac_disturbance'] if row[0] == 'input_peak']
+    bands = ([Band('mrac_default', *row) for row in rows]
+             + [Band('mrac_pd', *row) for row in pd_rows])
+    results = evaluate_bands({'mrac_default': runs.lockstep('joint_mrac').analysed(),
+                              'mrac_pd': runs.lockstep('joint_pd').analysed()}, bands)
+    assert len(results) == len(bands) == len(MRAC_WINDOW_BANDS) + 3
+    assert failures(results) == [], [r.to_dict() for r in failures(results)]
+    # A shortened run is not judged against the full-run bands by the demo itself.
+    assert runs.lockstep('joint_mrac').record['bands'] == []
+
+
+@pytest.mark.ros
+def test_composed_run_records_everything_and_matches_the_headless_run(runs):
+    run = runs.get('composed', 'arm_cartesian', '--lockstep', '--composed')
+    assert_succeeded(run)
+    assert run.record['processes'] == 'composed'
+    assert 'all four nodes in one process on one EventsExecutor' in run.stdout
+    assert (run.output / 'logs' / 'composed.log').is_file()
+    assert_simulator_topics_complete(run)
+    assert_controller_topics_complete(run)
+    assert_matches_headless(run)
+
+
+@pytest.mark.ros
+def test_default_realtime_run(runs):
+    # The default set-up (realtime at 1 kHz, four processes) over a 2 s reference.
+    run = runs.get('realtime', 'arm_cartesian', '--duration', '2.0')
+    assert_succeeded(run)
+    record = run.record
+    assert (record['mode'], record['processes']) == ('realtime', 'separate')
+    assert record['realtime_priority'] in (0, 20)
+    assert 'realtime at 1000 Hz, four processes' in run.stdout
+    assert 'overruns' in run.stdout and 'period error' in run.stdout
+    counts = record['simulator_counts']
+    # Realtime: steps follow the wall clock; the run covers the 2.5 s of simulation time.
+    assert counts['steps'] >= 2500 and record['control_steps'] > 0
+    assert record['error_rms_after_2s'] is not None
+
+
+def _children(parent: int) -> dict[int, str]:
+    """Child processes of ``parent``: pid -> command line."""
+    out = {}
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / 'stat').read_text()
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(')', 1)[1].split()[1]) == parent:
+            out[int(entry.name)] = cmdline
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def kill_mid_run(output: Path, node: str) -> tuple[DemoRun, dict[int, str]]:
+    """
+    Run the long joint PD scenario in lockstep, SIGKILL ``node`` mid-run, wait for the demo.
+
+    :return: the finished run and the node processes it had (pid -> command line).
+    """
+    proc = start_demo(output, '--scenario', 'joint_pd', '--lockstep', '--duration', '150.0')
+    sim_log, bag = output / 'logs' / 'simulator.log', output / 'bag'
+    deadline = time.monotonic() + 120.0
+    # Mid-run: the simulator has started and the bag holds a few seconds of data (about
+    # 0.4 MB per 1000 steps of the joint run, the reference windows included).
+    while not (sim_log.is_file() and 'starting in' in sim_log.read_text()
+               and sum(f.stat().st_size for f in bag.glob('*.mcap')) > 1_000_000):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, 'the run did not get going'
+        time.sleep(0.2)
+    children = _children(proc.pid)
+    (victim,) = [pid for pid, cmd in children.items() if f'{node}_node' in cmd]
+    os.kill(victim, signal.SIGKILL)
+    return finish_demo(proc, output, 'joint_pd'), children
+
+
+@pytest.mark.ros
+def test_a_killed_controller_stops_the_demo_and_the_bag_survives(tmp_path):
+    run, children = kill_mid_run(tmp_path / 'killed', 'controller')
+    assert run.code == 1, run.stderr
+    assert 'the controller node died (killed by SIGKILL)' in run.stderr
+    assert not any(_alive(pid) for pid in children)  # the others were stopped
+    record = run.record
+    assert record['ended'] is False and 'controller node died' in record['failure']
+    # The recorder finished the bag: readable, analysed, the states up to the kill in it.
+    bag = run.output / 'bag'
+    assert (bag / 'metadata.yaml').is_file() and run.bag == bag
+    counts = message_counts(bag)
+    assert counts['/joint_states'] > 1000 and counts['/controller/state'] > 1000
+    assert record['control_steps'] > 1000 and record['model'] == 'joint'
+    assert record['simulator_counts']['steps'] + 1 == record['control_steps']
+
+
+@pytest.mark.ros
+def test_a_killed_recorder_leaves_a_recovered_bag(tmp_path):
+    run, children = kill_mid_run(tmp_path / 'killed', 'recorder')
+    assert run.code == 1, run.stderr
+    assert 'the recorder node died (killed by SIGKILL)' in run.stderr
+    assert 'the recorder did not finish the bag: recovered into' in run.stderr
+    assert not any(_alive(pid) for pid in children)
+    # The unfinished bag stays as it was; its complete records were copied and analysed.
+    assert not (run.output / 'bag' / 'metadata.yaml').exists()
+    assert run.bag == run.output / 'bag_recovered'
+    assert (run.bag / 'metadata.yaml').is_file()
+    assert message_counts(run.bag)['/joint_states'] > 1000
+    assert run.record['control_steps'] > 1000
+
+
+def test_default_options_are_the_main_job(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    options = demo.parse_options([])
+    assert options.scenario.name == 'arm_cartesian' and options.duration == 5.0
+    assert (options.mode, options.composed, options.figures) == ('realtime', False, True)
+    assert options.output.parent == Path('runs') and not options.output.exists()
+    assert options.run_time == pytest.approx(5.5)
+    assert options.domain_id == int(os.environ['ROS_DOMAIN_ID'])
+    mrac = demo.parse_options(['--scenario', 'joint_mrac', '--lockstep', '--composed'])
+    assert (mrac.duration, mrac.mode, mrac.composed) == (150.0, 'lockstep', True)
+    parameters = mrac.parameters()
+    assert parameters['controller']['law'] == 'mrac'
+    assert parameters['simulator']['mode'] == 'lockstep'
+    assert parameters['recorder']['output'] == str(mrac.output / 'bag')
+
+
+@pytest.mark.parametrize('args', [['--duration', '0'], ['--scenario', 'crane'],
+                                  ['--realtime-priority', '120'], ['--busy-wait', '-1'],
+                                  ['--domain-id', '300'], ['--clock-period', '5']])
+def test_bad_options_are_refused(args, capsys):
+    with pytest.raises(SystemExit) as exc:
+        demo.parse_options(args)
+    assert exc.value.code == 2
+    assert 'demo: error:' in capsys.readouterr().err
+
+
+def test_existing_output_folder_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        demo.parse_options(['--output', str(tmp_path)])
+    assert 'exists already' in capsys.readouterr().err
+
+
+def test_parameters_become_ros_arguments():
+    assert demo.format_parameter(True) == 'true'
+    assert demo.format_parameter(30.0) == '30.0'
+    assert demo.format_parameter(0.0003) == '0.0003'
+    assert demo.format_parameter([1.0, 2.5]) == '[1.0, 2.5]'
+    assert demo.format_parameter('sine') == 'sine'
+    args = demo.ros_arguments('controller', {'law': 'pd', 'state_timeout': 30.0})
+    assert args == ['--ros-args', '--params-file', str(config_file('controller')),
+                    '-p', 'law:=pd', '-p', 'state_timeout:=30.0']
+
+
+def test_summary_line_and_counts_table():
+    text = ('[INFO] [1.2] [simulator]: started\n'
+            '[INFO] [1.3] [simulator.summary]: final counts: steps=4 joint_states=6 /clock=1 '
+            'end_effector=5 republished=1 commands_accepted=4 commands_rejected=0\n')
+    counts = demo.parse_summary(text)
+    assert counts == {'steps': 4, 'joint_states': 6, '/clock': 1, 'end_effector': 5,
+                      'republished': 1, 'commands_accepted': 4, 'commands_rejected': 0}
+    assert demo.parse_summary('no summary here') == {}
+    recorded = {'/joint_states': 6, '/clock': 1, '/end_effector': 4, '/effort_commands': 5,
+                '/controller/state': 5, '/diagnostics': 2}
+    table = demo.published_and_recorded(counts, recorded)
+    assert list(table) == ['/joint_states', '/clock', '/end_effector', '/effort_commands',
+                           '/controller/state', '/diagnostics']
+    assert table['/end_effector'] == {'published': 5, 'recorded': 4}
+    assert table['/diagnostics'] == {'published': None, 'recorded': 2}
+    assert demo.unrecorded(table) == 1
+    assert demo.unrecorded(demo.published_and_recorded({}, recorded)) is None
+    assert '4 accepted' in demo.format_counts(table)
+
+
+def test_exit_descriptions():
+    assert demo.describe_exit(0) == 'exit status 0'
+    assert demo.describe_exit(1) == 'exit status 1'
+    assert demo.describe_exit(-signal.SIGKILL) == 'killed by SIGKILL'

@@ -84,12 +84,31 @@ class DemoRun:
         """The bag that was analysed."""
         return Path(self.record['bag'])
 
-    def analysed(self) -> dict:
-        """Read the bag again: its metrics plus the supplementary ones the bands need."""
+    @cached_property
+    def analysis(self) -> tuple:
+        """Read the bag again: the per-step log and the metrics."""
         arm_yaml = config_file('simulator') if SCENARIOS[self.scenario].model == 'arm' else None
-        log, values = analyze_log(self.bag, model=SCENARIOS[self.scenario].model,
-                                  arm_yaml=arm_yaml)
+        return analyze_log(self.bag, model=SCENARIOS[self.scenario].model, arm_yaml=arm_yaml)
+
+    def analysed(self) -> dict:
+        """Return the bag's metrics plus the supplementary ones the bands need."""
+        log, values = self.analysis
         return {**values, **supplementary_metrics(log)}
+
+    @property
+    def answered_steps(self) -> int:
+        """
+        Count the steps the controller answered, from step 0 on, with no gap.
+
+        All of them, or all but the last: in lockstep the simulator may outrun the reference
+        after the trajectory node has exited (its last window reaches 0.99 s beyond the exit),
+        and a state the reference does not cover is never answered.
+        """
+        answered = self.analysis[0].answered
+        count = int(answered.sum())
+        assert answered[:count].all(), 'an answer is missing inside the run'
+        assert count >= answered.size - 1
+        return count
 
 
 def start_demo(output: Path, *args: str) -> subprocess.Popen:
@@ -159,20 +178,22 @@ def assert_simulator_topics_complete(run: DemoRun) -> None:
 
 
 def assert_controller_topics_complete(run: DemoRun) -> None:
-    """Every answer of the controller is in the bag: one per step, the last one included."""
+    """Every answer of the controller is in the bag: one per answered step, none lost."""
     table = run.record['published_and_recorded']
     counts = run.record['simulator_counts']
-    # Lockstep: the simulator accepted one command per step, and the controller answered the
-    # last state too (after the simulator's stop): K + 1 answers on each topic.
+    # Lockstep: the simulator accepted one command per step, K in all; the controller answered
+    # states 0 .. K - 1 and, unless it was beyond the reference (see answered_steps), K.
     assert counts['commands_accepted'] == counts['steps']
-    assert table['/effort_commands']['recorded'] == counts['steps'] + 1, table
-    assert table['/controller/state']['recorded'] == counts['steps'] + 1, table
-    assert run.record['missed_steps'] == 0
+    answered = run.answered_steps
+    assert answered in (counts['steps'], counts['steps'] + 1)
+    assert table['/effort_commands']['recorded'] == answered, table
+    assert table['/controller/state']['recorded'] == answered, table
 
 
 def assert_matches_headless(run: DemoRun) -> None:
+    # The metrics use the steps with a tracking error: the answered ones.
     spec = SCENARIOS[run.scenario]
-    steps = run.record['control_steps']
+    steps = run.answered_steps
     headless = metrics(run_scenario(spec.headless, duration=steps * DT))
     for key, expected in headless.items():
         got = run.record[key]

@@ -82,7 +82,7 @@ POLL_PERIOD = 0.1  # s between two looks at the processes and the progress
 # s between the simulator's end and the controller's stop, so that the last state gets its
 # answer: realtime well below the controller's 0.5 s state timeout (it would then send zeros);
 # lockstep, where the demo sets that timeout to 30 s, longer, for a loaded machine.
-DRAIN_TIME = {'realtime': 0.2, 'lockstep': 1.0}
+DRAIN_TIME = {'realtime': 0.2, 'lockstep': 3.0}
 PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a terminal
 # s the nodes get to stop on a terminal's Ctrl-C (sent to the whole process group) before the
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.

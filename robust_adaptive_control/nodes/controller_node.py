@@ -38,10 +38,6 @@ from rclpy.clock import ClockType
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.task import Future
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.cartesian import CartesianGains
@@ -56,6 +52,9 @@ from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import running
 from robust_adaptive_control.nodes.params import ValidatedParameters
+from robust_adaptive_control.nodes.qos import REFERENCE_QOS
+from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
+from robust_adaptive_control.nodes.qos import STATE_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state
@@ -75,18 +74,6 @@ NODE_LAWS = ('cartesian', 'mrac', 'pd')
 LAW_MODEL = {'cartesian': 'arm', 'mrac': 'joint'}
 """Model implied by a law; ``pd`` exists for both and needs ``model`` set."""
 REFERENCE_NAMES = {'arm': ARM_REFERENCE_NAMES, 'joint': JOINT_REFERENCE_NAMES}
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-# The node's own 1 kHz publishers keep a deeper history than a subscriber needs: a reliable
-# keep-last writer discards samples that a stalled reader (the recorder) has not acknowledged once
-# its history is full; 1000 samples are 1 s at 1 kHz (as the simulator's state publisher).
-PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE)
-REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SPIN_PERIOD = 0.5  # s, longest time in C++ between two context checks
 WATCHDOG_PERIOD = 0.02  # s, steady clock: staleness and reference-timeout checks
 DIAGNOSTICS_PERIOD = 1.0  # s, steady clock
@@ -370,8 +357,8 @@ class ControllerNode(Node):
 
     def _make_interfaces(self) -> None:
         self._command_pub = self.create_publisher(Float64MultiArray, 'effort_commands',
-                                                  PUBLISHER_QOS)
-        self._state_pub = self.create_publisher(JointState, '~/state', PUBLISHER_QOS)
+                                                  STATE_PUBLISHER_QOS)
+        self._state_pub = self.create_publisher(JointState, '~/state', STATE_PUBLISHER_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # Raw: reading the CDR bytes costs about 3 us, rclpy's deserialization about 25 us.
         self.create_subscription(JointState, 'joint_states', self._on_state, STATE_QOS,

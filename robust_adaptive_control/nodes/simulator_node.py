@@ -38,10 +38,6 @@ from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
@@ -54,6 +50,10 @@ from robust_adaptive_control.nodes import conversions
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
+from robust_adaptive_control.nodes.qos import CLOCK_QOS
+from robust_adaptive_control.nodes.qos import COMMAND_QOS
+from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
+from robust_adaptive_control.nodes.qos import STATUS_QOS
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -68,32 +68,6 @@ MODES = ('realtime', 'lockstep')
 # q1 = atan2(p0_y, p0_x) - atan2(L sin gam, l1 + L cos gam), q2 = gam - beta). Equal to
 # planning.kinematics.initial_configuration(default_arm(), (0.25, -0.05)); tested.
 DEFAULT_ARM_Q0 = (-2.580140987918031, 2.105483561205754, 1.5707963267948966)
-
-# QoS (docs/simulator.md explains the choices). Reliable everywhere: the lockstep handshake and
-# the recorder want every state; keep_last never blocks the writer.
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-# The simulator's own state publishers keep a deeper history than a subscriber needs: a reliable
-# keep-last writer discards samples a slow reader has not acknowledged once its history is full,
-# so a recorder that stalls for 30 ms (measured in the demo's lockstep runs on 2 CPUs, 1300
-# steps/s) lost 41 states with depth 10. 1000 states = 1 s at 1 kHz; the memory is ~0.2 MB.
-STATE_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.VOLATILE)
-# Depth 1: only the newest command may ever be applied; a backlog is never replayed.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-# rclpy's time source subscribes best effort, depth 1: compatible with a reliable writer; the
-# writer keeps 100 for the recorder (1 s at the demo's 100 Hz /clock).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-# Transient local: a late subscriber (ros2 topic echo, the recorder) gets the latest status.
-STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 STATUS_PERIOD = 1.0  # s of wall time between ~/status messages
 START_CHECK_PERIOD = 0.02  # s of wall time between two checks of wait_for_subscribers

@@ -41,6 +41,7 @@ from robust_adaptive_control.nodes.conversions import NS_PER_S
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
+from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
@@ -67,9 +68,6 @@ DIAGNOSTICS_PERIOD = 1.0  # s, steady clock: the status is published even while 
 MARKER_SAMPLES = 360  # points per marker circle (1 deg apart)
 MARKER_WIDTH = 0.005  # m, LINE_STRIP line width
 STATUS_NAME = f'{NODE_NAME}: reference'
-REFERENCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PATH_QOS = REFERENCE_QOS
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,

@@ -77,6 +77,14 @@
     wait_for_subscribers: 0
     # Wall time between that condition and the start (s), 0.0 .. 60.0. Read-only.
     subscriber_settle_time: 1.0
+    # --- actuator failure (issue 7; arm only) ---
+    # Joint whose actuator (and brake) fails at failure.time: from then on it gets no torque and
+    # swings freely. '' schedules none. Re-armed at each ~/reset (which restores every actuator).
+    # Services ~/fail_joint/<name> and ~/restore_joint/<name> (std_srvs/Trigger) do it by hand.
+    failure.joint: ''
+    # Simulation time of the scheduled failure (s), 0.0 .. 1e6: before the step from state
+    # round(failure.time * rate).
+    failure.time: 0.0
     # Publish the tip position on end_effector (arm only). Read-only.
     publish_end_effector: true
     # Frame of the end_effector point. Read-only.

@@ -563,3 +563,156 @@ def test_config_file_lists_every_parameter_with_its_default():
     assert set(in_file) == set(defaults)
     for name, default in defaults.items():
         assert plain(in_file[name]) == plain(default), name
+
+
+# ---- actuator failures (issue 7) -------------------------------------------------------------
+
+FULLY_ACTUATED = {'mode': 'lockstep', 'arm.passive_joints': [False, False, False]}
+
+
+def arm3_command(k):
+    """Deterministic torques (N m) for the three joints of the fully actuated arm."""
+    return (0.8 * sin(0.05 * k), -0.5 + 0.01 * k, 0.3 * cos(0.07 * k))
+
+
+def call_trigger(make_node, executor, spin, service):
+    client = make_node(Node, f'client_{service.replace("/", "_")}').create_client(Trigger,
+                                                                                   service)
+    spin(executor, client.service_is_ready, 10.0, f'{service} service')
+    future = client.call_async(Trigger.Request())
+    spin(executor, future.done, 10.0, f'{service} answer')
+    return future.result()
+
+
+@pytest.mark.ros
+def test_scheduled_failure_matches_the_plant_class(make_node, executor, spin):
+    steps, k_fail = 25, 10
+    overrides = {**FULLY_ACTUATED, 'failure.joint': 'joint3', 'failure.time': 0.010}
+    sim, probe = make_pair(make_node, executor, spin, overrides, arm3_command, steps)
+    got = run_lockstep(executor, spin, probe, steps)
+    plant = ArmPlant(default_arm().with_passive((False, False, False)), DEFAULT_ARM_Q0)
+    expected = {0: (plant.positions, plant.velocities, plant.applied)}
+    for k in range(steps):
+        if k == k_fail:
+            plant.fail_joint(2)
+        plant.step(arm3_command(k))
+        expected[(k + 1) * MS] = (plant.positions, plant.velocities, plant.applied)
+    assert_same_run(got, expected)
+    # Joint 3 got its command up to the step before the failure, nothing from then on.
+    assert got[k_fail * MS][2][2] == arm3_command(k_fail - 1)[2] != 0.0
+    assert all(tau[2] == 0.0 for stamp, (_, _, tau) in got.items() if stamp > k_fail * MS)
+    assert all(tau[:2] == arm3_command(stamp // MS - 1)[:2]
+               for stamp, (_, _, tau) in got.items() if stamp > 0)
+    spin(executor, lambda: probe.status and probe.status['failed_joints'] == 'joint3', 10.0,
+         'status naming the failed joint')
+    status = probe.status
+    assert status['active_joints'] == 'joint1,joint2' and status['passive_joints'] == ''
+    assert status['failure_times'] == 'joint3=0.010000000'
+    assert status['scheduled_failure'] == ''  # done
+    assert status['level'] == DiagnosticStatus.WARN
+
+
+@pytest.mark.ros
+def test_failure_is_published_at_once_and_before_the_state(make_node, executor, spin):
+    # The status goes out when the joint fails, not with the next 1 s status: a listener knows
+    # of the failure before the state whose step first applies no torque.
+    overrides = {**FULLY_ACTUATED, 'failure.joint': 'joint2', 'failure.time': 0.003}
+    _, probe = make_pair(make_node, executor, spin, overrides, arm3_command, 6)
+    seen = []
+    original = probe._on_status
+
+    def on_status(msg):
+        original(msg)
+        seen.append((probe.status['failed_joints'], len(probe.distinct())))
+
+    probe._on_status = on_status
+    probe.create_subscription(DiagnosticStatus, 'simulator/status', on_status, STATUS_QOS)
+    run_lockstep(executor, spin, probe, 6)
+    assert any(failed == 'joint2' and count <= 5 for failed, count in seen), seen
+
+
+@pytest.mark.ros
+def test_fail_and_restore_services(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, FULLY_ACTUATED, arm3_command, 3)
+    run_lockstep(executor, spin, probe, 3)
+    answer = call_trigger(make_node, executor, spin, 'simulator/fail_joint/joint1')
+    assert answer.success, answer.message
+    assert answer.message.startswith('joint1: actuator failed at t = 0.003 s')
+    again = call_trigger(make_node, executor, spin, 'simulator/fail_joint/joint1')
+    assert not again.success and again.message == 'joint1 has already failed (at t = 0.003 s)'
+    spin(executor, lambda: probe.status['failed_joints'] == 'joint1', 10.0, 'status')
+    probe.limit = 6
+    probe.send(arm3_command(3))
+    got = run_lockstep(executor, spin, probe, 6)
+    assert [got[k * MS][2][0] for k in range(1, 7)] == [arm3_command(k)[0] for k in range(3)] + [
+        0.0, 0.0, 0.0]
+    restored = call_trigger(make_node, executor, spin, 'simulator/restore_joint/joint1')
+    assert restored.success and restored.message == 'joint1: actuator restored at t = 0.006 s'
+    nothing = call_trigger(make_node, executor, spin, 'simulator/restore_joint/joint1')
+    assert not nothing.success and nothing.message == 'joint1 works; there is nothing to restore'
+    spin(executor, lambda: probe.status['failed_joints'] == '', 10.0, 'status after restore')
+    assert probe.status['level'] == DiagnosticStatus.OK
+    probe.limit = 7
+    probe.send(arm3_command(6))
+    got = run_lockstep(executor, spin, probe, 7)
+    assert got[7 * MS][2] == arm3_command(6)
+    # A passive joint has no failure services; the joint model has none at all.
+    names = {name for name, _ in sim.get_service_names_and_types_by_node('simulator', '/')}
+    assert {f'/simulator/{kind}_joint/joint{i}' for kind in ('fail', 'restore')
+            for i in (1, 2, 3)} <= names
+
+
+@pytest.mark.ros
+def test_reset_restores_actuators_and_rearms_the_schedule(make_node, executor, spin):
+    overrides = {**FULLY_ACTUATED, 'failure.joint': 'joint1', 'failure.time': 0.002}
+    sim, probe = make_pair(make_node, executor, spin, overrides, arm3_command, 4)
+    run_lockstep(executor, spin, probe, 4)
+    assert sim._plant.failed == {0}
+    assert call_trigger(make_node, executor, spin, 'simulator/reset').success
+    assert sim._plant.failed == set()
+    spin(executor, lambda: probe.status['failed_joints'] == '', 10.0, 'status after reset')
+    start = len(probe.states)
+    probe.sent, probe.limit, probe._last_answered = 0, 4, None
+    probe.send(arm3_command(0))
+    spin(executor, lambda: any(s == 4 * MS for s, *_ in probe.states[start:]), 10.0,
+         'four states after the reset')
+    after = {s: tau for s, _, _, tau in probe.states[start:]}
+    assert after[2 * MS][0] != 0.0 and after[3 * MS][0] == 0.0  # failed again at step 2
+
+
+@pytest.mark.ros
+def test_failure_schedule_set_at_run_time(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, FULLY_ACTUATED, arm3_command, 3)
+    run_lockstep(executor, spin, probe, 3)
+    client = AsyncParameterClient(make_node(Node, 'param_client'), 'simulator')
+    spin(executor, client.services_are_ready, 10.0, 'simulator parameter services')
+
+    def set_values(**values):
+        future = client.set_parameters([Parameter(name.replace('_', '.', 1), value=value)
+                                        for name, value in values.items()])
+        spin(executor, future.done, 10.0, 'answer')
+        return future.result().results
+
+    (refused,) = set_values(failure_joint='elbow')
+    assert not refused.successful
+    assert refused.reason == ("failure.joint 'elbow' is not a joint of arm.joint_names "
+                              '(joint1, joint2, joint3)')
+    # A time already passed: the actuator fails at once, before the step from state 3.
+    assert all(r.successful for r in set_values(failure_time=0.001, failure_joint='joint2'))
+    assert sim._plant.failed == {1}
+    probe.limit = 5
+    probe.send(arm3_command(3))
+    got = run_lockstep(executor, spin, probe, 5)
+    assert got[4 * MS][2][1] == 0.0 and got[3 * MS][2][1] == arm3_command(2)[1]
+
+
+@pytest.mark.parametrize(('overrides', 'match'), [
+    ({'failure.joint': 'joint3'}, "failure.joint 'joint3' is passive"),
+    ({'failure.joint': 'joint9'}, "failure.joint 'joint9' is not a joint of arm.joint_names"),
+    ({'failure.joint': 'joint1', 'model': 'joint'}, 'actuator failures exist only for the arm'),
+])
+def test_invalid_failure_settings_fail_at_start_up(make_node, overrides, match):
+    with pytest.raises(ValueError) as err:
+        make_node(SimulatorNode, parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items()])
+    assert match in str(err.value)

@@ -79,7 +79,8 @@ STALL_WARNING = 5.0  # s of lockstep waiting before the status turns WARN and a 
 THROTTLE = 1.0  # s between repeats of the same error or warning
 
 STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'passive_joints',
-               'failed_joints', 'command', 'commands_accepted', 'commands_rejected', 'overruns',
+               'failed_joints', 'failure_times', 'scheduled_failure', 'command',
+               'commands_accepted', 'commands_rejected', 'overruns',
                'republished', 'period_error_p50_us', 'period_error_p99_us',
                'period_error_max_us', 'scheduler')
 
@@ -180,6 +181,16 @@ def parameter_table() -> list[ParamSpec]:
                   'wall time between the wait_for_subscribers condition being met and the '
                   'start (s): lets every listener finish matching its other topics (the first '
                   'messages after a match can be lost)', read_only=True, range=(0.0, 60.0)),
+        ParamSpec('failure.joint', '',
+                  'arm: name of the joint whose actuator (and brake) fails at failure.time; '
+                  'from that step on it gets no torque whatever is commanded and swings freely; '
+                  "'' schedules no failure; re-armed at each ~/reset (which restores every "
+                  'actuator)', constraints="'' or a joint of arm.joint_names that has an "
+                  'actuator'),
+        ParamSpec('failure.time', 0.0,
+                  'simulation time of the scheduled failure (s): the actuator fails before the '
+                  'step from state round(failure.time * rate); a time already passed when set '
+                  'fails it at once (before the step from the current state)', range=(0.0, 1e6)),
         ParamSpec('publish_end_effector', True,
                   'publish the tip position on end_effector (arm only)', read_only=True),
         ParamSpec('frame_id', 'base_link', 'frame of the end_effector point (the arm base)',
@@ -270,6 +281,8 @@ class SimulatorConfig:
     clock_period: float = 0.0
     wait_for_subscribers: int = 0
     settle_time: float = 1.0
+    failure_joint: int | None = None
+    failure_time: float = 0.0
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> SimulatorConfig:
@@ -301,7 +314,9 @@ class SimulatorConfig:
             frame_id=str(values['frame_id']),
             clock_period=float(values['clock_period']),
             wait_for_subscribers=int(values['wait_for_subscribers']),
-            settle_time=float(values['subscriber_settle_time']))
+            settle_time=float(values['subscriber_settle_time']),
+            failure_joint=_failure_joint(values, physics, names),
+            failure_time=float(values['failure.time']))
         config.make_plant()
         return config
 
@@ -314,6 +329,11 @@ class SimulatorConfig:
     def clock_steps(self) -> int:
         """Steps between two /clock messages (at least 1)."""
         return max(1, round(self.clock_period * self.rate))
+
+    @property
+    def failure_step(self) -> int | None:
+        """Step k before whose step the scheduled failure happens (None: none scheduled)."""
+        return None if self.failure_joint is None else round(self.failure_time * self.rate)
 
     @property
     def hold_steps(self) -> int:
@@ -341,6 +361,25 @@ def _arm_parts(values: Mapping[str, Any]) -> tuple[PlanarArmParams, tuple[str, .
         friction=values['arm.friction'])
     return (physics, _names(values['arm.joint_names'], n, 'arm.joint_names'),
             tuple(values['arm.initial_positions']), tuple(values['arm.initial_velocities']))
+
+
+def _failure_joint(values: Mapping[str, Any], physics: PlanarArmParams | SpaceJointParams,
+                   names: Sequence[str]) -> int | None:
+    """Read ``failure.joint``: None for '', else the 0-based index of an actuated arm joint."""
+    name = values['failure.joint']
+    if not name:
+        return None
+    if not isinstance(physics, PlanarArmParams):
+        raise ValueError(f'failure.joint is {name!r}, but actuator failures exist only for the '
+                         "arm model; leave it ''")
+    if name not in names:
+        raise ValueError(f'failure.joint {name!r} is not a joint of arm.joint_names '
+                         f'({", ".join(names)})')
+    joint = list(names).index(name)
+    if joint not in physics.active:
+        raise ValueError(f'failure.joint {name!r} is passive (arm.passive_joints): it has no '
+                         'actuator that could fail')
+    return joint
 
 
 def _joint_parts(values: Mapping[str, Any]) -> tuple[SpaceJointParams, tuple[str, ...],
@@ -449,6 +488,15 @@ class SimulatorNode(Node):
         self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command,
                                  COMMAND_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self._failure_step = config.failure_step
+        self._failure_times: dict[int, float] = {}
+        if isinstance(self._plant, ArmPlant):
+            for joint in self._plant.actuated:
+                name = config.joint_names[joint]
+                self.create_service(Trigger, f'~/fail_joint/{name}',
+                                    self._failure_service(joint, fail=True))
+                self.create_service(Trigger, f'~/restore_joint/{name}',
+                                    self._failure_service(joint, fail=False))
         self.create_timer(STATUS_PERIOD, self.publish_status, clock=steady)
         if self._lockstep:
             self.create_timer(config.republish_period, self._republish, clock=steady)
@@ -507,6 +555,8 @@ class SimulatorNode(Node):
             self._start_timer.cancel()
         self._ready = True
         if self._lockstep:
+            if self._failure_step is not None and self._plant.k >= self._failure_step:
+                self._scheduled_failure()
             self._publish_state()
 
     def _init_counters(self) -> None:
@@ -573,7 +623,67 @@ class SimulatorNode(Node):
 
     def _advance(self, command: Sequence[float]) -> None:
         self._plant.step(command)
+        if self._failure_step is not None and self._plant.k >= self._failure_step:
+            self._scheduled_failure()
         self._publish_state()
+
+    # ---- actuator failures ------------------------------------------------------------------
+
+    def _scheduled_failure(self) -> None:
+        """Fail the scheduled joint now, before the step from the current state (once)."""
+        self._failure_step = None
+        joint = self.parameters.config.failure_joint
+        if joint is not None and joint not in self._plant.failed:
+            self._fail(joint, f'scheduled (failure.time = '
+                       f'{self.parameters.config.failure_time:g} s)')
+
+    def _fail(self, joint: int, cause: str) -> None:
+        plant = self._plant
+        plant.fail_joint(joint)
+        self._failure_times[joint] = plant.t
+        self.get_logger().warning(
+            f'{self.parameters.config.joint_names[joint]}: actuator failed at t = '
+            f'{plant.t:.3f} s ({cause}); it gets no torque from the step after state {plant.k} '
+            f'on and swings freely')
+        self.publish_status()
+
+    def _restore(self, joint: int) -> None:
+        plant = self._plant
+        plant.restore_joint(joint)
+        self._failure_times.pop(joint, None)
+        self.get_logger().info(
+            f'{self.parameters.config.joint_names[joint]}: actuator restored at t = '
+            f'{plant.t:.3f} s; commands apply again from the step after state {plant.k}')
+        self.publish_status()
+
+    def _failure_service(self, joint: int, fail: bool) -> Callable[[Trigger.Request,
+                                                                     Trigger.Response],
+                                                                    Trigger.Response]:
+        """Return the callback of ``~/fail_joint/<name>`` or ``~/restore_joint/<name>``."""
+        name = self.parameters.config.joint_names[joint]
+
+        def callback(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            failed = joint in self._plant.failed
+            t = self._plant.t
+            if fail and failed:
+                response.success = False
+                response.message = (f'{name} has already failed (at t = '
+                                    f'{self._failure_times.get(joint, t):.3f} s)')
+            elif not fail and not failed:
+                response.success = False
+                response.message = f'{name} works; there is nothing to restore'
+            elif fail:
+                self._fail(joint, 'service call')
+                response.success = True
+                response.message = (f'{name}: actuator failed at t = {t:.3f} s; it gets no '
+                                    f'torque from the step after state {self._plant.k} on')
+            else:
+                self._restore(joint)
+                response.success = True
+                response.message = (f'{name}: actuator restored at t = {t:.3f} s')
+            return response
+
+        return callback
 
     def _publish_state(self) -> None:
         plant = self._plant
@@ -701,6 +811,8 @@ class SimulatorNode(Node):
         self._k0 = self._plant.k
         self._last_step_time = None
         self._listened = self._state_pub.get_subscription_count() > 0
+        if self._failure_step is not None and self._plant.k >= self._failure_step:
+            self._scheduled_failure()
         self._publish_state()
 
     def _deadline(self) -> float:
@@ -752,6 +864,8 @@ class SimulatorNode(Node):
             self._start_timer.cancel()  # a reset before the start starts the run
         self._ready = True
         self._plant = self.parameters.config.make_plant()
+        self._failure_times.clear()
+        self._failure_step = self.parameters.config.failure_step
         self._command = None
         self._timed_out = False
         self.period_errors.clear()
@@ -764,6 +878,18 @@ class SimulatorNode(Node):
 
     def _on_parameters(self, config: SimulatorConfig, changed: frozenset[str]) -> None:
         self._hold_steps = config.hold_steps
+        if changed & {'failure.joint', 'failure.time'}:
+            self._failure_step = config.failure_step
+            if config.failure_joint is None:
+                self.get_logger().info('no actuator failure scheduled')
+            else:
+                late = config.failure_step <= self._plant.k
+                passed = ', already passed: now' if late else ''
+                self.get_logger().info(
+                    f'actuator failure of {config.joint_names[config.failure_joint]} scheduled '
+                    f'at t = {config.failure_time:g} s (step {config.failure_step}{passed})')
+                if late and self._ready:
+                    self._scheduled_failure()
         later = sorted(name for name in changed if name.startswith(('arm.', 'joint.',
                                                                     'disturbance.')))
         if later:
@@ -778,13 +904,21 @@ class SimulatorNode(Node):
             return 'none'
         return 'timed_out' if self._timed_out else 'fresh'
 
+    def _schedule_text(self) -> str:
+        config = self.parameters.config
+        if self._failure_step is None or config.failure_joint is None:
+            return ''
+        return f'{config.joint_names[config.failure_joint]}={self._failure_step / config.rate:.9f}'
+
     def publish_status(self) -> None:
         """Publish ``~/status`` now (also done every STATUS_PERIOD s and at each reset)."""
         config, plant = self.parameters.config, self._plant
         names = config.joint_names
         working = plant.working
         state = self._command_state()
-        warn = state in ('stalled', 'timed_out') or self.overruns > self._overruns_reported
+        failed = [names[i] for i in plant.actuated if not working[i]]
+        warn = (state in ('stalled', 'timed_out') or self.overruns > self._overruns_reported
+                or bool(failed))
         self._overruns_reported = self.overruns
         values = {
             'model': config.model, 'mode': config.mode, 'rate': f'{config.rate:g}',
@@ -792,7 +926,10 @@ class SimulatorNode(Node):
             'active_joints': ','.join(n for n, w in zip(names, working, strict=True) if w),
             'passive_joints': ','.join(names[i] for i in range(len(names))
                                        if i not in plant.actuated),
-            'failed_joints': ','.join(names[i] for i in plant.actuated if not working[i]),
+            'failed_joints': ','.join(failed),
+            'failure_times': ','.join(f'{names[j]}={t:.9f}'
+                                      for j, t in sorted(self._failure_times.items())),
+            'scheduled_failure': self._schedule_text(),
             'command': state, 'commands_accepted': str(self.accepted),
             'commands_rejected': str(self.rejected), 'overruns': str(self.overruns),
             'republished': str(self.republished),
@@ -805,6 +942,8 @@ class SimulatorNode(Node):
         msg = self._status_msg
         msg.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         msg.message = f'{config.mode} {config.model}, t = {plant.t:.3f} s, command {state}'
+        if failed:
+            msg.message += f'; failed actuators: {", ".join(failed)}'
         for item in msg.values:
             item.value = values[item.key]
         self._status_pub.publish(msg)

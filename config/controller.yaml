@@ -4,7 +4,7 @@
 # Doubles are written with a decimal point (an integer is refused for a double parameter).
 /**:
   ros__parameters:
-    # Control law: cartesian, mrac or pd (read-only).
+    # Control law: cartesian, mrac, pd or failover (read-only).
     law: cartesian
     # Plant model: arm or joint; empty derives it from the law (cartesian: arm, mrac: joint;
     # pd needs it) (read-only).
@@ -59,6 +59,17 @@
       k0: [0.0, 0.0, 0.0]       # initial gains k(0) (N m/rad, N m/rad, N m s/rad) (read-only)
       adaptation: true          # false holds the gains k
       robust: true              # false: v = 0
+
+    failover:                 # law failover: actuator failures (issue 7; all read-only but brake_gain)
+      detect_from_effort: true  # declare failures from command vs applied effort (joint_states)
+      use_status: true          # take failed_joints of simulator/status as a notification
+      detector:
+        threshold: 0.02         # N m, mismatch when |c - a| > threshold + relative |c|
+        relative: 0.05          # -, in [0, 1)
+        min_effort: 0.05        # N m, a sample counts only when |c| > min_effort
+        confirm_steps: 3        # consecutive mismatches that declare a failure
+      policy: stop              # stop | shrink: brake when the point is unsafe; continue: never
+      brake_gain: 0.1           # N m s/rad, tau = -brake_gain q' while braking
 
     pd:
       kp: 5.0                   # N m/rad, joint pd proportional gain, >= 0

@@ -9,6 +9,8 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 from numpy.testing import assert_allclose
 import pytest
 from rclpy.node import Node
@@ -24,6 +26,7 @@ from robust_adaptive_control.nodes.controller_node import law_gains
 from robust_adaptive_control.nodes.controller_node import REFERENCE_QOS
 from robust_adaptive_control.nodes.controller_node import resolve_model
 from robust_adaptive_control.nodes.controller_node import STATE_QOS
+from robust_adaptive_control.nodes.controller_node import STATUS_QOS
 from robust_adaptive_control.nodes.controller_node import TABLE
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
@@ -391,7 +394,7 @@ def test_config_yaml_loads_for_every_law(make_node, rclpy_context):
             if spec.name in ('law', 'model'):
                 continue
             value = node.get_parameter(spec.name).value
-            value = list(value) if not isinstance(value, (str, bool, float)) else value
+            value = list(value) if not isinstance(value, (str, bool, float, int)) else value
             assert value == pytest.approx(spec.default), spec.name
         assert node.law.name == law
         assert node.model == resolve_model(law, model)
@@ -421,7 +424,7 @@ def test_parameter_mapping_to_the_core_gains():
 
 def test_invalid_start_parameters_raise(rclpy_context):
     for law, reason in (('pd', "the law 'pd' needs the model"),
-                        ('lqr', "runs the laws cartesian, mrac, pd \\(got 'lqr'\\)")):
+                        ('lqr', "runs the laws cartesian, mrac, pd, failover \\(got 'lqr'\\)")):
         with pytest.raises(ValueError, match=reason):
             ControllerNode(context=rclpy_context,
                            parameter_overrides=[Parameter('law', value=law)])
@@ -465,3 +468,146 @@ def test_module_entry_point_refuses_bad_parameters():
     assert process.returncode == 1, output
     assert "the law 'pd' needs the model" in output
     assert 'could not start' in output
+
+
+# ---- law failover: actuator failures (issue 7) -------------------------------------------------
+
+FULL = {'law': 'failover', 'arm__passive_joints': [False, False, False],
+        'arm__torque_limit': [10.0, 10.0, 10.0]}
+
+
+class StatusProbe(Node):
+    """Plays the simulator's ~/status and records the controller's ~/failures."""
+
+    def __init__(self, **kwargs):
+        super().__init__('status_probe', **kwargs)
+        self.status_pub = self.create_publisher(DiagnosticStatus, 'simulator/status', STATUS_QOS)
+        self.failures = []
+        self.create_subscription(DiagnosticStatus, 'controller/failures', self._on_failures,
+                                 STATUS_QOS)
+
+    def _on_failures(self, msg):
+        self.failures.append({**{kv.key: kv.value for kv in msg.values}, 'level': msg.level})
+
+    def status(self, failed, step, **extra):
+        values = {'failed_joints': failed, 'step': str(step), 'sim_time': f'{step * 1e-3:.9f}',
+                  **extra}
+        self.status_pub.publish(DiagnosticStatus(
+            name='/simulator', values=[KeyValue(key=k, value=v) for k, v in values.items()]))
+
+
+def failover_mirror():
+    return make_law('failover', 'arm', nominal=nominal_arm('default').with_passive((False,) * 3),
+                    gains=CartesianGains(torque_limit=(10.0,) * 3), dt=1e-3,
+                    estimates=(0.0,) * 5)
+
+
+def answer_with_effort(r, k, q, qd, effort):
+    count = len(r.probe.commands)
+    deadline = time.monotonic() + 10.0
+    while len(r.probe.commands) == count:
+        msg = JointState(name=ARM_NAMES, position=list(q), velocity=list(qd),
+                         effort=list(effort))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0, k * 1_000_000
+        r.probe.state_pub.publish(msg)
+        resend = time.monotonic() + 0.2
+        while len(r.probe.commands) == count and time.monotonic() < resend:
+            r.executor.spin_once(timeout_sec=0.01)
+        assert time.monotonic() < deadline, f'state {k} was never answered'
+    return r.probe.commands[-1]
+
+
+def test_failover_detects_a_failure_from_the_applied_effort(rig, make_node):
+    watcher = make_node(StatusProbe)
+    r = rig(**FULL)
+    r.spin(r.executor, lambda: watcher.failures, message='no initial ~/failures')
+    assert watcher.failures[-1]['failed_joints'] == '' and watcher.failures[-1]['level'] == (
+        DiagnosticStatus.OK)
+    r.reference(circle_window())
+    mirror = failover_mirror()
+    reference = buffered(circle_window(), 2).evaluate
+    last = (0.0, 0.0, 0.0)
+    for k in range(9):
+        q, qd = arm_state(k)
+        # Joint 3's actuator fails over the step 3 -> 4: from state 4 on it reports 0 applied.
+        effort = (last[0], last[1], last[2] if k < 4 else 0.0)
+        command = answer_with_effort(r, k, q, qd, effort)
+        want = mirror.step(stamp_seconds(k), q, qd, reference, effort=effort)
+        assert_allclose(command, want.command, rtol=0.0, atol=1e-12)
+        last = command
+    assert r.controller.law.detector.failed == {2}
+    assert [sw.t for sw in r.controller.law.switches] == [sw.t for sw in mirror.switches]
+    signals = r.signals_at(8)
+    assert signals['failed_joint_2'] == 1.0 and signals['detection_latency_steps'] == 3.0
+    assert signals['switch_time'] == pytest.approx(0.006)
+    assert last[2] == 0.0  # the failed slot gets exactly zero
+    r.spin(r.executor, lambda: watcher.failures[-1]['failed_joints'] == 'joint3',
+           message='no ~/failures naming joint3')
+    failures = watcher.failures[-1]
+    assert failures['source'] == 'effort' and failures['detection_latency_steps'] == '3'
+    assert failures['passive_joints'] == 'joint3' and failures['braking'] == 'false'
+    assert failures['level'] == DiagnosticStatus.WARN
+
+
+def test_failover_follows_the_simulator_status(rig, make_node):
+    watcher = make_node(StatusProbe)
+    r = rig(**FULL)
+    r.reference(circle_window())
+    r.spin(r.executor, lambda: r.controller.count_publishers('simulator/status') > 0
+           and watcher.status_pub.get_subscription_count() > 0, message='status not matched')
+    q, qd = arm_state(0)
+    r.answer(0, q, qd)
+    watcher.status('joint2', 1, failure_times='joint2=0.001000000')
+    r.spin(r.executor, lambda: r.controller.law._pending or r.controller.law.detector.failed,
+           message='the status was not taken')
+    command = r.answer(1, *arm_state(1))
+    signals = r.signals_at(1)
+    assert signals['failed_joint_1'] == 1.0 and signals['detection_latency_steps'] == 0.0
+    # Joint 2 free: the default circle's point lies outside the nonsingular disc of that split
+    # (0.08 m): the law brakes, tau = -brake_gain q' on the working joints, 0 on joint 2.
+    assert signals['braking'] == 1.0
+    assert command == pytest.approx((-0.1 * arm_state(1)[1][0], 0.0, -0.1 * arm_state(1)[1][2]))
+    r.spin(r.executor, lambda: watcher.failures and watcher.failures[-1]['failed_joints']
+           == 'joint2', message='no ~/failures naming joint2')
+    assert watcher.failures[-1]['source'] == 'status'
+    assert watcher.failures[-1]['braking'] == 'true'
+    assert watcher.failures[-1]['level'] == DiagnosticStatus.ERROR
+    # A status naming an unknown joint is refused with a reason; nothing changes.
+    watcher.status('elbow', 2)
+    r.answer(2, *arm_state(2))
+    assert r.controller.law.detector.failed == {1}
+    # The simulator restores the actuator: the law goes back to the full split.
+    watcher.status('', 3)
+    r.spin(r.executor, lambda: not r.controller.law.detector.failed,
+           message='the restore was not taken')
+    r.answer(3, *arm_state(3))
+    signals = r.signals_at(3)
+    assert signals['failed_joint_1'] == 0.0 and signals['braking'] == 0.0
+    r.spin(r.executor, lambda: watcher.failures[-1]['failed_joints'] == '',
+           message='no ~/failures after the restore')
+
+
+def test_failover_parameters_are_validated(rclpy_context):
+    values = {**DEFAULTS, 'law': 'failover', 'arm.passive_joints': [False, False, False],
+              'arm.torque_limit': [10.0, 10.0, 10.0]}
+    setup = build_setup(values)
+    assert setup.law.name == 'failover' and setup.law.detector.settings.confirm_steps == 3
+    assert setup.gains['gamma'] == (2.0,) * 5
+    with pytest.raises(ValueError, match="unknown failure policy 'explode'"):
+        build_setup({**values, 'failover.policy': 'explode'})
+    with pytest.raises(ValueError, match='relative must be below 1'):
+        build_setup({**values, 'failover.detector.relative': 1.0})
+    with pytest.raises(ValueError, match='brake_gain must be positive'):
+        build_setup({**values, 'failover.brake_gain': 0.0})
+    with pytest.raises(ValueError, match='torque_limit'):
+        build_setup({**values, 'arm.torque_limit': [10.0, 10.0]})
+
+
+def test_warnings_and_errors_on_any_topics_never_raise(rig):
+    # rclpy binds a logging call site to its first severity; a warning then an error through
+    # one line raised ValueError inside a callback (a singular warning, then a malformed state).
+    r = rig()
+    r.controller._log('singular', 'a warning first')
+    r.controller._log('rejected', 'then an error', error=True)
+    r.controller._log('hold', 'and a warning again')
+    assert r.controller._counters.warnings == 3

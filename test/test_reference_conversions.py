@@ -8,6 +8,7 @@ from rclpy.serialization import serialize_message
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state
+from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state_effort
 from robust_adaptive_control.nodes.reference_conversions import serialized_trajectory_to_window
 from robust_adaptive_control.nodes.reference_conversions import trajectory_to_window
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
@@ -106,6 +107,18 @@ def test_serialized_joint_state_reads_what_was_sent(frame_id):
     assert position == (0.1, -2.5, math.pi)
     assert velocity == (1.5, 0.0)
     assert serialized_joint_state(serialize_message(JointState())) == (0, 0, (), (), ())
+
+
+@pytest.mark.parametrize('effort', [[0.3, -0.0, 1e-300], [], [2.0]])
+def test_serialized_joint_state_effort_reads_the_efforts(effort):
+    msg = JointState(name=['a', 'b', 'c'], position=[0.1, 0.2, 0.3], velocity=[1.0, 2.0, 3.0],
+                     effort=effort)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 7
+    got = serialized_joint_state_effort(serialize_message(msg))
+    assert got == (3, 7, ('a', 'b', 'c'), (0.1, 0.2, 0.3), (1.0, 2.0, 3.0), tuple(effort))
+    assert got[:5] == serialized_joint_state(serialize_message(msg))
+    with pytest.raises(ValueError, match='malformed JointState'):
+        serialized_joint_state_effort(serialize_message(msg)[:-4] if effort else b'\x00\x01\x00')
 
 
 def test_serialized_joint_state_refuses_other_bytes():

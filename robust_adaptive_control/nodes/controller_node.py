@@ -41,6 +41,8 @@ from rclpy.node import Node
 from rclpy.task import Future
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.cartesian import CartesianGains
+from robust_adaptive_control.control.failover import DetectorSettings
+from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.pd import PdJointGains
 from robust_adaptive_control.control.registry import make_law
@@ -55,9 +57,11 @@ from robust_adaptive_control.nodes.params import ValidatedParameters
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
 from robust_adaptive_control.nodes.qos import STATE_QOS
+from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state
+from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state_effort
 from robust_adaptive_control.nodes.reference_conversions import serialized_trajectory_to_window
 from robust_adaptive_control.nodes.simulator_node import passive_mask
 from robust_adaptive_control.planning.reference_stream import Coverage
@@ -69,9 +73,10 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 NODE_NAME = 'controller'
-NODE_LAWS = ('cartesian', 'mrac', 'pd')
-"""Laws this node runs (the registry's ``failover`` also needs the applied efforts)."""
-LAW_MODEL = {'cartesian': 'arm', 'mrac': 'joint'}
+NODE_LAWS = ('cartesian', 'mrac', 'pd', 'failover')
+"""Laws this node runs (``failover`` also reads the applied efforts and the simulator status)."""
+LAW_MODEL = {'cartesian': 'arm', 'mrac': 'joint', 'failover': 'arm'}
+CARTESIAN_LAWS = ('cartesian', 'failover')
 """Model implied by a law; ``pd`` exists for both and needs ``model`` set."""
 REFERENCE_NAMES = {'arm': ARM_REFERENCE_NAMES, 'joint': JOINT_REFERENCE_NAMES}
 SPIN_PERIOD = 0.5  # s, longest time in C++ between two context checks
@@ -83,8 +88,9 @@ _NOMINAL = nominal_arm('default')
 
 
 TABLE = [
-    ParamSpec('law', 'cartesian', 'control law: cartesian | mrac | pd', read_only=True,
-              constraints='one of cartesian, mrac, pd'),
+    ParamSpec('law', 'cartesian', 'control law: cartesian | mrac | pd | failover (the Cartesian '
+              'law that switches to the underactuated case when an actuator fails; arm, 3 '
+              'links)', read_only=True, constraints='one of cartesian, mrac, pd, failover'),
     ParamSpec('model', '', 'plant model: arm | joint; empty: arm for cartesian, joint for mrac '
               '(pd needs it)', read_only=True, constraints="'', arm or joint"),
     ParamSpec('dt', 0.001, 'control period (s): Euler step of the estimates', read_only=True,
@@ -151,6 +157,28 @@ TABLE = [
               constraints='3 finite values'),
     ParamSpec('mrac.adaptation', True, 'mrac: false holds the gains k at their values'),
     ParamSpec('mrac.robust', True, 'mrac: false turns the robust term off (v = 0)'),
+    ParamSpec('failover.detect_from_effort', True, 'failover: declare an actuator failed from '
+              'the mismatch between the command and the effort joint_states reports for that '
+              'step; false: only from the simulator status', read_only=True),
+    ParamSpec('failover.use_status', True, 'failover: take the failed_joints of the simulator '
+              'status (topic simulator/status) as a notification, switch before the next '
+              'command', read_only=True),
+    ParamSpec('failover.detector.threshold', 0.02, 'failover: absolute part of the mismatch '
+              'threshold |c - a| > threshold + relative |c| (N m), >= 0', read_only=True,
+              range=(0.0, 1e6)),
+    ParamSpec('failover.detector.relative', 0.05, 'failover: relative part of the mismatch '
+              'threshold (-), in [0, 1)', read_only=True, range=(0.0, 1.0)),
+    ParamSpec('failover.detector.min_effort', 0.05, 'failover: smallest |command| whose '
+              'sample counts (N m), >= 0; a joint asked for less cannot show a failure',
+              read_only=True, range=(0.0, 1e6)),
+    ParamSpec('failover.detector.confirm_steps', 3, 'failover: consecutive mismatching steps '
+              'that declare a failure (-)', read_only=True, range=(1, 1000)),
+    ParamSpec('failover.policy', 'stop', "failover: 'stop' or 'shrink': brake (damp the joints "
+              'to rest) when the reference point at the switch is outside the nonsingular '
+              "region of the new split; 'continue': never brake", read_only=True,
+              constraints='one of stop, shrink, continue'),
+    ParamSpec('failover.brake_gain', 0.1, 'failover: joint damping while braking, tau = '
+              "-brake_gain q' (N m s/rad), > 0", range=(0.0, 1e6)),
     ParamSpec('pd.kp', 5.0, 'joint pd: proportional gain k_p (N m/rad), >= 0', range=(0.0, 1e6)),
     ParamSpec('pd.kd', 0.6, 'joint pd: derivative gain k_d (N m s/rad), >= 0', range=(0.0, 1e6)),
 ]
@@ -174,7 +202,7 @@ def law_gains(law: str, model: str, p: Mapping[str, Any]) -> dict[str, Any]:
         gains = {'lam': _tuple(p['cartesian.lambda']), 'k': _tuple(p['cartesian.k']),
                  'torque_limit': _tuple(p['arm.torque_limit']), 'eps_d': p['eps_d'],
                  'singular_torque_limit': p['singular_torque_limit']}
-        if law == 'cartesian':
+        if law in CARTESIAN_LAWS:
             gains.update(gamma=_tuple(p['cartesian.gamma']), sigma=p['cartesian.sigma'],
                          eps=p['cartesian.eps'], robust=p['cartesian.robust'])
         return gains
@@ -242,8 +270,17 @@ def build_law(p: Mapping[str, Any]) -> ControlLaw:
         if len(p['arm.joint_names']) != config['nominal'].n:
             raise ValueError(f'arm.joint_names has {len(p["arm.joint_names"])} names for '
                              f'{config["nominal"].n} links')
-    if law == 'cartesian':
+    if law in CARTESIAN_LAWS:
         config['estimates'] = _tuple(p['cartesian.theta_hat0'])
+    if law == 'failover':
+        config.update(
+            detector=DetectorSettings(
+                threshold=p['failover.detector.threshold'],
+                relative=p['failover.detector.relative'],
+                min_effort=p['failover.detector.min_effort'],
+                confirm_steps=p['failover.detector.confirm_steps']),
+            detect_from_effort=p['failover.detect_from_effort'], policy=p['failover.policy'],
+            brake_gain=p['failover.brake_gain'])
     elif law == 'mrac':
         config['estimates'] = _tuple(p['mrac.k0'])
     return make_law(law, model, **config)
@@ -280,6 +317,7 @@ class _Pending(NamedTuple):
     t: float
     q: tuple[float, ...]
     qd: tuple[float, ...]
+    effort: tuple[float, ...] | None = None  # failover only: applied efforts, joint order
 
 
 class _Counters:
@@ -310,6 +348,7 @@ class ControllerNode(Node):
         self._values = self.params.values
         self.law = self.params.config.law
         self.model = self.params.config.model
+        self._failover = isinstance(self.law, FailoverLaw)
         self._setup_state_reading()
         self._setup_reference()
         self._counters = _Counters()
@@ -325,10 +364,14 @@ class ControllerNode(Node):
         self._last_diag = monotonic()
         self._apply_timeouts()
         self._make_interfaces()
+        if self._failover:
+            self._make_failover_interfaces()
 
     def _reconfigure(self, setup: ControllerSetup, changed: frozenset[str]) -> None:
         """Hand accepted gains to the running law (next step on; estimates stay)."""
         self.law.set_gains(setup.gains)
+        if self._failover:
+            self.law.brake_gain = self._values['failover.brake_gain']
         self._apply_timeouts()
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
@@ -382,7 +425,10 @@ class ControllerNode(Node):
             self._stale = False
             self.get_logger().info('joint_states resumed')
         try:
-            sec, nanosec, names, q, qd = serialized_joint_state(data)
+            if self._failover:
+                sec, nanosec, names, q, qd, effort = serialized_joint_state_effort(data)
+            else:
+                sec, nanosec, names, q, qd = serialized_joint_state(data)
         except ValueError as err:
             self._log('unreadable', f'joint_states ignored: {err}', error=True)
             return
@@ -399,7 +445,11 @@ class ControllerNode(Node):
         if not isfinite(sum(q) + sum(qd)):
             self._reject(key, self._value_problem(q, qd))
             return
-        self._pending = _Pending(key, sec + nanosec * 1e-9, q, qd)
+        if self._failover:
+            self._pending = _Pending(key, sec + nanosec * 1e-9, q, qd,
+                                     self._efforts(effort, order))
+        else:
+            self._pending = _Pending(key, sec + nanosec * 1e-9, q, qd)
         self._try_answer(now)
 
     def _try_answer(self, now: float) -> None:
@@ -423,10 +473,13 @@ class ControllerNode(Node):
         self._answer_held(pending)
 
     def _answer(self, pending: _Pending, reference: Callable) -> None:
-        try:
-            result = self.law.step(pending.t, pending.q, pending.qd, reference)
-        except ValueError:  # a catch-up after missed steps reached before the buffered span
-            result = self.law.step(pending.t, pending.q, pending.qd, self._clamped)
+        if self._failover:
+            result = self._failover_step(pending, reference)
+        else:
+            try:
+                result = self.law.step(pending.t, pending.q, pending.qd, reference)
+            except ValueError:  # a catch-up after missed steps reached before the buffered span
+                result = self.law.step(pending.t, pending.q, pending.qd, self._clamped)
         self._command_pub.publish(fill_float64_array(self._command, result.command))
         state = self._state_msg
         state.header.stamp.sec, state.header.stamp.nanosec = pending.key
@@ -446,6 +499,131 @@ class ControllerNode(Node):
         if not self._last_t <= pending.t <= self._last_t + PRUNE_MARGIN:
             self._last_t = pending.t
             self._buffer.prune(pending.t - PRUNE_MARGIN)
+
+    # ---- actuator failures (law failover) ---------------------------------------------------
+
+    def _make_failover_interfaces(self) -> None:
+        self._switches = 0
+        self._status_failed: set[int] = set()
+        self._status_step = -1
+        self._failures_msg = DiagnosticStatus(name=f'{self.get_name()}: actuators',
+                                              hardware_id=f'{self.law.name}/{self.model}')
+        self._failures_pub = self.create_publisher(DiagnosticStatus, '~/failures', STATUS_QOS)
+        if self._values['failover.use_status']:
+            self.create_subscription(DiagnosticStatus, 'simulator/status',
+                                     self._on_simulator_status, STATUS_QOS)
+        self._publish_failures()
+
+    def _efforts(self, effort: Sequence[float], order: tuple[int, ...] | None
+                 ) -> tuple[float, ...] | None:
+        """Return the applied efforts in joint order, or None (no detection) if unusable."""
+        if len(effort) != self._n:
+            if self._values['failover.detect_from_effort']:
+                self._log('effort', f'joint_states has {len(effort)} effort values for '
+                          f'{self._n} joints: no failure detection from effort for this state')
+            return None
+        if order is not None:
+            effort = tuple(effort[i] for i in order)
+        if not isfinite(sum(effort)):
+            self._log('effort', f'joint_states effort {list(effort)} is not finite: no failure '
+                      'detection from effort for this state')
+            return None
+        return effort
+
+    def _failover_step(self, pending: _Pending, reference: Callable) -> Any:
+        law = self.law
+        try:
+            result = law.step(pending.t, pending.q, pending.qd, reference, effort=pending.effort)
+        except ValueError:  # a catch-up after missed steps reached before the buffered span
+            result = law.step(pending.t, pending.q, pending.qd, self._clamped,
+                              effort=pending.effort)
+        if len(law.switches) != self._switches:
+            self._on_switches(law.switches[self._switches:])
+            self._switches = len(law.switches)
+        return result
+
+    def _on_switches(self, switches: Sequence[Any]) -> None:
+        names = self._joint_names
+        for switch in switches:
+            detection = switch.detection
+            how = ('notified by the simulator status' if detection.source == 'notified'
+                   else f'detected from the applied effort, {detection.latency_steps} step(s) '
+                   f'after the first mismatch at t = {detection.first_evidence:.3f} s')
+            passive = [names[j] for j, p in enumerate(switch.passive) if p]
+            then = ('braking: no Cartesian task is safe for this split, the working joints are '
+                    'damped to rest' if switch.braking else
+                    f'tracking with the underactuated law, passive {", ".join(passive)}')
+            self.get_logger().warning(
+                f'actuator of {names[detection.joint]} failed ({how}); switched at t = '
+                f'{switch.t:.3f} s, estimates kept; {then}')
+        self._publish_failures()
+
+    def _publish_failures(self) -> None:
+        """Publish ``~/failures``: which actuators the law takes as failed, and the switch."""
+        law, names = self.law, self._joint_names
+        failed = sorted(law.detector.failed)
+        last = law.switches[-1] if law.switches else None
+        msg = self._failures_msg
+        if not failed:
+            msg.level, msg.message = DiagnosticStatus.OK, 'all actuators working'
+        elif law.braking:
+            msg.level = DiagnosticStatus.ERROR
+            msg.message = (f'failed: {", ".join(names[j] for j in failed)}; braking (no '
+                           'Cartesian task is safe)')
+        else:
+            msg.level = DiagnosticStatus.WARN
+            msg.message = (f'failed: {", ".join(names[j] for j in failed)}; tracking with the '
+                           'underactuated law')
+        values = {
+            'failed_joints': ','.join(names[j] for j in failed),
+            'passive_joints': ','.join(names[j] for j, p in enumerate(law.passive) if p),
+            'switch_time': '' if last is None else f'{last.t:.9f}',
+            'source': '' if last is None else ('status' if last.detection.source == 'notified'
+                                               else 'effort'),
+            'detection_latency_steps': '' if last is None else str(last.detection.latency_steps),
+            'braking': str(law.braking).lower(),
+        }
+        msg.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        self._failures_pub.publish(msg)
+
+    def _on_simulator_status(self, msg: DiagnosticStatus) -> None:
+        """Notification: joints the simulator lists as failed; a restore or reset undoes it."""
+        values = {kv.key: kv.value for kv in msg.values}
+        if 'failed_joints' not in values:
+            return
+        listed = [name for name in values['failed_joints'].split(',') if name]
+        index = {name: j for j, name in enumerate(self._joint_names)}
+        unknown = [name for name in listed if name not in index]
+        actuated = self.law.actuated
+        passive = [name for name in listed if name in index and index[name] not in actuated]
+        if unknown or passive:
+            self._log('status', f'simulator status ignored: failed_joints '
+                      f'{values["failed_joints"]!r} names {"unknown" if unknown else "passive"} '
+                      f'joint(s) {unknown or passive}; the law knows {list(self._joint_names)}',
+                      error=True)
+            return
+        failed = {index[name] for name in listed}
+        step = _number(values.get('step'))
+        t = _number(values.get('sim_time'))
+        changed = False
+        if step is not None and step < self._status_step and (self.law.detector.failed
+                                                              or self._status_failed):
+            self.get_logger().info('the simulator was reset: every actuator taken as working')
+            self.law.clear_failures()
+            self._status_failed = set()
+            self._switches = 0
+            changed = True
+        self._status_step = step if step is not None else self._status_step
+        for joint in sorted(self._status_failed - failed):
+            self.law.restore_joint(joint)
+            self.get_logger().info(f'{self._joint_names[joint]}: actuator restored (simulator '
+                                   'status); back to the law of the new split')
+            changed = True
+        for joint in sorted(failed - self._status_failed):
+            self.law.report_failure(joint, float('nan') if t is None else t)
+        self._status_failed = failed
+        if changed:
+            self._publish_failures()
 
     # ---- off the hot path -------------------------------------------------------------------
 
@@ -534,8 +712,12 @@ class ControllerNode(Node):
             return
         self._logged[topic] = now
         self._counters.warnings += 1
-        logger = self.get_logger()
-        (logger.error if error else logger.warning)(text)
+        # One call site per severity: rclpy binds a call site to the severity of its first call
+        # and raises ValueError if another severity comes through the same line.
+        if error:
+            self.get_logger().error(text)
+        else:
+            self.get_logger().warning(text)
 
     def _on_reference(self, data: bytes) -> None:
         try:
@@ -600,6 +782,12 @@ class ControllerNode(Node):
             'warnings': str(counters.warnings), 'frozen': str(self.law.frozen).lower(),
             'reference_span': str(self._buffer.span),
         }
+        if self._failover:
+            law = self.law
+            values.update(
+                failed_joints=','.join(self._joint_names[j] for j in sorted(law.detector.failed)),
+                braking=str(law.braking).lower(),
+                switch_time=f'{law.switches[-1].t:.9f}' if law.switches else '')
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         diag = DiagnosticArray(status=[status])
         diag.header.stamp = self.get_clock().now().to_msg()
@@ -616,9 +804,23 @@ class ControllerNode(Node):
             return DiagnosticStatus.WARN, 'holding the nearest reference point'
         if self._pending is not None and not counters.steps:
             return DiagnosticStatus.WARN, 'waiting for the reference'
+        if self._failover and self.law.detector.failed:
+            failed = ', '.join(self._joint_names[j] for j in sorted(self.law.detector.failed))
+            if self.law.braking:
+                return DiagnosticStatus.ERROR, f'actuator failed ({failed}): braking'
+            return DiagnosticStatus.WARN, f'actuator failed ({failed}): underactuated law'
         if counters.singular:
             return DiagnosticStatus.WARN, 'ok, singular configurations saturated'
         return DiagnosticStatus.OK, 'ok'
+
+
+def _number(text: str | None) -> float | None:
+    """Read a status value as a number; None when absent or unreadable."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if isfinite(value) else None
 
 
 def spin_frozen(node: Node, executor: Executor) -> None:

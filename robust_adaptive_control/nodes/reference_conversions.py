@@ -138,13 +138,33 @@ def serialized_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tupl
     Read stamp, names, positions and velocities of a serialized ``sensor_msgs/JointState``.
 
     The controller's 1 kHz input: about 3 us against about 25 us for rclpy's deserialization
-    into a message object (measured). ``effort`` is not read.
+    into a message object (measured). ``effort`` is not read (see
+    :func:`serialized_joint_state_effort`).
 
     :param data: the serialized message (little-endian CDR, as a raw subscription gives it).
     :return: ``(sec, nanosec, names, positions, velocities)``; the arrays as the sender made
         them (their lengths are for the caller to check).
     :raises ValueError: when the bytes are not a JointState.
     """
+    sec, nanosec, names, positions, velocities, _ = _joint_state(data, False)
+    return sec, nanosec, names, positions, velocities
+
+
+def serialized_joint_state_effort(data: bytes) -> tuple[int, int, tuple[str, ...],
+                                                        tuple[float, ...], tuple[float, ...],
+                                                        tuple[float, ...]]:
+    """
+    :func:`serialized_joint_state` plus the ``effort`` array (the fail-over law's input).
+
+    :return: ``(sec, nanosec, names, positions, velocities, efforts)``.
+    :raises ValueError: when the bytes are not a JointState.
+    """
+    return _joint_state(data, True)
+
+
+def _joint_state(data: bytes, with_effort: bool) -> tuple[int, int, tuple[str, ...],
+                                                          tuple[float, ...], tuple[float, ...],
+                                                          tuple[float, ...]]:
     if data[:2] != _CDR_LE:
         raise ValueError(f'unsupported encapsulation {bytes(data[:2]).hex()} (expected 0001)')
     try:
@@ -159,9 +179,10 @@ def serialized_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tupl
             names.append(name)
         positions, offset = _doubles(data, offset)
         velocities, offset = _doubles(data, offset)
+        efforts = _doubles(data, offset)[0] if with_effort else ()
     except (struct.error, UnicodeDecodeError, ValueError) as err:
         raise ValueError(f'malformed JointState message: {err}') from None
-    return sec, nanosec, tuple(names), positions, velocities
+    return sec, nanosec, tuple(names), positions, velocities, efforts
 
 
 def serialized_trajectory_to_window(data: bytes) -> tuple[tuple[str, ...], Window]:

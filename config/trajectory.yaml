@@ -22,11 +22,16 @@
       com: [0.25, 0.25, 0.25]                                        # m
       masses: [1.2, 0.64, 0.6]                                       # kg
       inertias: [0.016666666666666666, 0.02, 0.008333333333333333]   # kg m^2
-      passive_joints: [false, false, true]                           # -
+      passive_joints: [false, false, true]                           # - (by design)
+      joint_names: [joint1, joint2, joint3]                          # - names in failed_joints
     sample_period: 0.01          # (ro) s between reference samples
     horizon: 1.0                 # (ro) s covered by each window
     publish_rate: 20.0           # (ro) Hz, windows per second on the node clock
     blend_time: 0.5              # s, transition after an accepted change, > 0
+    failure_policy: stop         # stop | shrink | continue: remaining circle unsafe after a failure
+    failure_blend_time: 0.5      # s, stop or shrink transition after a failure, > 0
+    failure_margin: 0.01         # m, clearance of a shrunk circle from the semi-singular region
+    prefetch_failure_maps: true  # (ro) load the maps of the splits one failure away at start
     frame_id: base_link          # (ro) frame of reference and ~/path markers
     exit_when_done: false        # (ro) exit when the reference has ended (+ settle_time)
     duration: 0.0                # (ro) s of reference for exit_when_done; 0: laps * period / 150 s (sine)

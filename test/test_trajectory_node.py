@@ -4,9 +4,11 @@ Trajectory node over real DDS: streamed windows, refusals with reasons, blending
 Most tests run on sim time driven by a test /clock publisher, so every time in them is exact:
 the node reads 0 on its clock until the first /clock message (rclpy's time source), which fixes
 the start of ``start_time < 0`` runs at ``start_delay``. The map comes from a private cache
-folder, so a stale user cache cannot change the results.
+folder, so a stale user cache cannot change the results. Failure reports are DiagnosticStatus
+messages published by the probe as the simulator and the controller would (docs/failover.md).
 """
 
+from dataclasses import replace
 import math
 import os
 from pathlib import Path
@@ -16,6 +18,7 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 from geometry_msgs.msg import PointStamped
 from numpy.testing import assert_allclose
 import pytest
@@ -29,8 +32,11 @@ from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.nodes import trajectory_node
 from robust_adaptive_control.nodes.controller_node import ControllerNode
+from robust_adaptive_control.nodes.conversions import failed_joints_value
 from robust_adaptive_control.nodes.conversions import fill_clock
+from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
+from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import trajectory_to_window
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
@@ -38,7 +44,9 @@ from robust_adaptive_control.planning import singularity
 from robust_adaptive_control.planning.circle import blend
 from robust_adaptive_control.planning.circle import circle_reference
 from robust_adaptive_control.planning.circle import CircleParams
+from robust_adaptive_control.planning.circle import hold
 from robust_adaptive_control.planning.circle import make_circle_reference
+from robust_adaptive_control.planning.failure_replan import replan_after_failure
 from robust_adaptive_control.planning.sine import sine_reference
 from robust_adaptive_control.planning.sine import SineParams
 from rosgraph_msgs.msg import Clock
@@ -53,6 +61,14 @@ LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SIM = Parameter('use_sim_time', value=True)
 BAD_CENTER = [0.3, 0.0]  # with R = 0.2 m the circle reaches |p| = 0.5 m > 0.49 m (spec 1.5)
+START0 = Parameter('start_time', value=0.0)
+# Issue 7: the arm fully actuated by design; a failure leaves another split.
+FULL = (False, False, False)
+JOINT3_FAILED = (False, False, True)
+ACTUATED = Parameter('arm.passive_joints', value=list(FULL))
+# docs/failover.md: radii 0.005 .. 0.495 m, safe for the fully actuated arm (nonsingular disc
+# 0.500 m) but not once joint 3 fails (0.490 m): the end of the lap leaves the disc.
+OFFSET = CircleParams(center=(0.15, 0.0), radius=0.345)
 
 
 @pytest.fixture(scope='module', autouse=True)
@@ -84,6 +100,51 @@ class Probe:
         self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 10)
         self.node.create_subscription(Log, '/rosout', self.logs.append, LATCHED)
         self.client = AsyncParameterClient(self.node, 'trajectory')
+        self.status_pubs = {}
+        self.paths = []
+
+    def report(self, topic, failed):
+        """Publish a failure report with ``failed_joints = failed`` on ``topic`` (latched)."""
+        if topic not in self.status_pubs:
+            self.status_pubs[topic] = self.node.create_publisher(DiagnosticStatus, topic,
+                                                                 STATUS_QOS)
+        self.status_pubs[topic].publish(DiagnosticStatus(
+            name=topic, values=[KeyValue(key='sim_time', value='1.0'),
+                                KeyValue(key='failed_joints', value=failed)]))
+
+    def wait_status(self, **expected):
+        """Spin until a diagnostics status has these values (key=value); return it."""
+
+        def matches(status):
+            values = {kv.key: kv.value for kv in status.values}
+            return all(values.get(key) == value for key, value in expected.items())
+
+        self.spin(self.executor, lambda: any(matches(s) for s in self.diagnostics), 10.0,
+                  f'no diagnostics with {expected}')
+        return next(s for s in reversed(self.diagnostics) if matches(s))
+
+    def wait_log(self, level, *words):
+        """Spin until a /rosout line of ``level`` contains every one of ``words``; return it."""
+
+        def found():
+            return next((log for log in self.logs if log.level == level
+                         and all(w in log.msg for w in words)), None)
+
+        self.spin(self.executor, found, 10.0, f'no log line with {words}')
+        return found()
+
+    def wait_path(self, boundary_radius):
+        """Spin until the latched ~/path has this boundary radius (m); return the markers."""
+        if not self.paths:
+            self.node.create_subscription(MarkerArray, 'trajectory/path', self.paths.append,
+                                          LATCHED)
+
+        def found():
+            return self.paths and math.isclose(_radius(self.paths[-1].markers[1]),
+                                               boundary_radius, rel_tol=1e-9, abs_tol=1e-12)
+
+        self.spin(self.executor, found, 10.0, f'no path with boundary {boundary_radius} m')
+        return self.paths[-1].markers
 
     def _on_diag(self, msg):
         self.diagnostics.extend(s for s in msg.status if s.name == 'trajectory: reference')
@@ -114,6 +175,12 @@ class Probe:
 @pytest.fixture
 def probe(rclpy_context, executor, spin):
     return Probe(rclpy_context, executor, spin)
+
+
+def _radius(marker, center=(0.0, 0.0)):
+    """Return the mean distance of a marker's points from ``center`` (m)."""
+    return sum(math.hypot(p.x - center[0], p.y - center[1]) for p in marker.points) / len(
+        marker.points)
 
 
 def _samples(msg):
@@ -343,7 +410,9 @@ def test_yaml_lists_every_parameter_with_its_default(make_node):
     node = make_node(TrajectoryNode, cli_args=['--ros-args', '--params-file', str(CONFIG)])
     for name, default in table.items():
         for value in (flat[name], node.get_parameter(name).value):
-            if isinstance(default, list):
+            if isinstance(default, list) and all(isinstance(v, str) for v in default):
+                assert list(value) == default, name
+            elif isinstance(default, list):
                 assert list(value) == pytest.approx(default, rel=1e-12), name
             elif isinstance(default, float):
                 assert isinstance(value, float) and value == pytest.approx(default, rel=1e-12)
@@ -419,3 +488,191 @@ def test_controller_tracks_the_streamed_circle_in_lockstep(make_node, probe, spi
     assert first < 0.01 and errors[first] == pytest.approx(0.05 * math.sqrt(2.0), abs=2e-3)
     late = [e for t, e in errors.items() if t >= 0.6]
     assert late and max(late) < 0.01
+
+
+# ---------------------------------------------------------------- actuator failures (issue 7)
+
+
+def _split_radius(passive):
+    return singularity.get_singularity_map(nominal_arm('default').with_passive(passive)) \
+        .nonsingular_radius
+
+
+def test_failed_joints_value_and_parsing():
+    names, passive = ('joint1', 'joint2', 'joint3'), FULL
+    assert failed_joints_value(DiagnosticStatus(values=[KeyValue(key='step', value='3')])) is None
+    assert failed_joints_value(DiagnosticStatus(values=[
+        KeyValue(key='failed_joints', value='joint2')])) == 'joint2'
+    assert parse_failed_joints('', names, passive) == frozenset()
+    assert parse_failed_joints(' joint3 , joint2', names, passive) == {1, 2}
+    with pytest.raises(ValueError, match="unknown joint 'joint7'"):
+        parse_failed_joints('joint1,joint7', names, passive)
+    with pytest.raises(ValueError, match="unknown joint ''"):
+        parse_failed_joints('joint1,', names, passive)
+    with pytest.raises(ValueError, match='joint3, which has no actuator by design'):
+        parse_failed_joints('joint3', names, (False, False, True))
+
+
+def test_joint3_failure_on_the_default_circle_continues(make_node, probe):
+    full, split = _split_radius(FULL), _split_radius(JOINT3_FAILED)
+    assert (full, split) == pytest.approx((0.5, 0.49))  # docs/failover.md table
+    make_node(TrajectoryNode, parameter_overrides=[SIM, START0, ACTUATED])
+    probe.advance(1.0)
+    probe.wait_path(full)
+    probe.report('/simulator/status', 'joint3')
+    status = probe.wait_status(failed_joints='joint3', failure_action='continue')
+    assert status.level == DiagnosticStatus.OK
+    assert status.message.startswith('after joint 3 failed, the remaining path')
+    assert 'continuing' in status.message
+    assert {kv.key: kv.value for kv in status.values}['passive_joints'] == 'joint3'
+    probe.wait_log(Log.INFO, 'after joint 3 failed', 'continuing')
+    path, _ = probe.wait_path(split)
+    assert (path.color.r, path.color.g) == (pytest.approx(0.1), pytest.approx(0.8))  # green
+    for now in (1.05, 2.5):  # the same circle keeps streaming
+        _assert_circle(probe.advance(now), CircleParams(), 0.0)
+
+
+def test_joint2_failure_brakes_and_the_reference_comes_to_rest(make_node, probe):
+    make_node(TrajectoryNode, parameter_overrides=[SIM, START0, ACTUATED])
+    probe.advance(1.0)
+    probe.report('/simulator/status', 'joint2')
+    status = probe.wait_status(failed_joints='joint2', failure_action='brake')
+    assert status.level == DiagnosticStatus.ERROR
+    assert 'after joint 2 failed' in status.message and 'braking' in status.message
+    probe.wait_log(Log.ERROR, 'after joint 2 failed', 'braking')
+    # The failure is at the node's now, 1.0 s: the reference blends to rest at the point of
+    # 1.0 s over failure_blend_time = 0.5 s, and rests there from 1.5 s on.
+    point = circle_reference(CircleParams(), 1.0)[0]
+    expected = blend(make_circle_reference(CircleParams(), 0.0), hold(point), 1.0, 0.5)
+    for now in (1.25, 1.5, 2.0):
+        _, samples = _samples(probe.advance(now))
+        for t, p, v, a in samples:
+            assert_allclose((p, v, a), expected(t), rtol=0, atol=1e-12, err_msg=f't = {t} s')
+            if t >= 1.5:
+                assert_allclose((p, v, a), (point, (0.0, 0.0), (0.0, 0.0)), rtol=0, atol=1e-12)
+    _, samples = _samples(probe.windows[-1])
+    assert max(math.hypot(*v) for _, _, v, _ in samples) == 0.0
+
+
+def test_unsafe_circle_after_joint3_failure_shrinks(make_node, probe):
+    make_node(TrajectoryNode, parameter_overrides=[
+        SIM, START0, ACTUATED, Parameter('circle.center', value=list(OFFSET.center)),
+        Parameter('circle.radius', value=OFFSET.radius),
+        Parameter('failure_policy', value='shrink')])
+    probe.advance(2.5)
+    probe.report('/simulator/status', 'joint3')
+    status = probe.wait_status(failed_joints='joint3', failure_action='shrink')
+    assert status.level == DiagnosticStatus.WARN
+    assert 'shrinking to the concentric circle of radius 0.3275 m' in status.message
+    # The core's decision for the same circle, split and time (test_failure_replan checks it).
+    decision = replan_after_failure(nominal_arm('default').with_passive(FULL), JOINT3_FAILED,
+                                    OFFSET, 2.5, 'shrink')
+    assert decision.circle == replace(OFFSET, radius=decision.circle.radius)
+    assert decision.circle.radius < OFFSET.radius
+    for now in (2.75, 3.0, 4.5):
+        _, samples = _samples(probe.advance(now))
+        for t, p, v, a in samples:
+            assert_allclose((p, v, a), decision.reference(t), rtol=0, atol=1e-12)
+            if t >= 3.0:  # after the 0.5 s blend: on the smaller circle
+                assert math.hypot(p[0] - 0.15, p[1]) == pytest.approx(decision.circle.radius)
+    path, _ = probe.wait_path(_split_radius(JOINT3_FAILED))
+    assert _radius(path, OFFSET.center) == pytest.approx(decision.circle.radius, rel=1e-9)
+
+
+def test_malformed_failure_reports_are_logged_and_ignored(make_node, probe):
+    # The default arm: joint 3 is passive by design, so it cannot fail.
+    node = make_node(TrajectoryNode, parameter_overrides=[SIM, START0])
+    probe.advance(1.0)
+    probe.report('/simulator/status', 'joint7')
+    probe.wait_log(Log.ERROR, '/simulator/status', "unknown joint 'joint7'")
+    probe.report('/simulator/status', 'joint3')
+    probe.wait_log(Log.ERROR, 'joint3, which has no actuator by design')
+    assert node._failed == frozenset()
+    assert probe.wait_status(failed_joints='', failure_action='').level == DiagnosticStatus.OK
+    _assert_circle(probe.advance(1.5), CircleParams(), 0.0)
+
+
+def test_invalid_failure_parameters_are_refused_with_a_reason(make_node, probe, rclpy_context):
+    node = make_node(TrajectoryNode, parameter_overrides=[SIM])
+    result = probe.set(Parameter('failure_policy', value='explode'))
+    assert not result.successful
+    assert "failure_policy must be one of ['stop', 'shrink', 'continue'] (got 'explode')" in \
+        result.reason
+    result = probe.set(Parameter('failure_blend_time', value=0.0))
+    assert not result.successful and 'failure_blend_time must be positive' in result.reason
+    assert not probe.set(Parameter('failure_margin', value=-0.01)).successful  # range
+    assert not probe.set(Parameter('arm.joint_names', value=['a', 'b', 'c'])).successful  # ro
+    assert probe.set(Parameter('failure_policy', value='shrink')).successful
+    assert node.params.config.failure_policy == 'shrink'
+    with pytest.raises(ValueError, match='arm.joint_names needs one unique'):
+        TrajectoryNode(context=rclpy_context, parameter_overrides=[
+            Parameter('arm.joint_names', value=['joint1', 'joint1', 'joint3'])])
+
+
+def test_controller_reports_join_the_simulator_reports(make_node, probe):
+    make_node(TrajectoryNode, parameter_overrides=[SIM, START0, ACTUATED])
+    probe.advance(1.0)
+    probe.report('/controller/failures', 'joint3')
+    probe.wait_status(failed_joints='joint3', failure_action='continue')
+    probe.wait_path(_split_radius(JOINT3_FAILED))
+    # The union of both sources: joints 2 and 3 failed, one actuator left: brake, no map.
+    probe.report('/simulator/status', 'joint2')
+    status = probe.wait_status(failed_joints='joint2,joint3', failure_action='brake')
+    assert 'fewer than 2 actuators remain' in status.message
+    probe.wait_path(0.0)
+    result = probe.set(Parameter('circle.radius', value=0.1))
+    assert not result.successful and 'fewer than 2 actuators remain' in result.reason
+    # Restores: the reference is kept, the map follows the remaining failures.
+    probe.report('/simulator/status', '')
+    probe.wait_status(failed_joints='joint3', passive_joints='joint3')
+    probe.wait_path(_split_radius(JOINT3_FAILED))
+    probe.report('/controller/failures', '')
+    probe.wait_status(failed_joints='', passive_joints='', failure_action='')
+    probe.wait_path(_split_radius(FULL))
+    probe.wait_log(Log.INFO, 'joint3 restored; the current reference is kept')
+    point = circle_reference(CircleParams(), 1.0)[0]
+    _, samples = _samples(probe.advance(2.0))  # still the stop of the brake
+    assert_allclose(samples[0][1], point, rtol=0, atol=1e-12)
+
+
+def test_failure_before_a_start_is_checked_at_the_start(make_node, probe):
+    # R = 0.35 m reaches 0.50 m: refused even for the fully actuated arm.
+    make_node(TrajectoryNode, parameter_overrides=[
+        SIM, ACTUATED, Parameter('circle.center', value=list(OFFSET.center)),
+        Parameter('circle.radius', value=0.35)])
+    probe.wait_status(streaming='false')
+    probe.report('/simulator/status', 'joint3')
+    probe.wait_log(Log.WARN, 'joint3 failed before any reference was streamed')
+    # Safe for the fully actuated arm, not for the split without joint 3 (0.490 m disc).
+    result = probe.set(Parameter('circle.radius', value=OFFSET.radius))
+    assert not result.successful and 'the nonsingular disc has radius 0.490 m' in result.reason
+    assert probe.set(Parameter('circle.radius', value=0.3)).successful
+    probe.wait_status(streaming='true', failed_joints='joint3')
+
+
+def test_failure_maps_are_prefetched_in_circle_mode_only(make_node, monkeypatch):
+    calls = []
+    monkeypatch.setattr(trajectory_node, 'prefetch_failure_maps',
+                        lambda arm, eps_d: calls.append((arm.passive, eps_d)) or 3)
+    make_node(TrajectoryNode, parameter_overrides=[ACTUATED])
+    assert calls == [(FULL, 0.01)]
+    make_node(TrajectoryNode, parameter_overrides=[
+        ACTUATED, Parameter('prefetch_failure_maps', value=False)],
+        cli_args=['--ros-args', '-r', '__node:=trajectory_2'])
+    make_node(TrajectoryNode, parameter_overrides=[ACTUATED, Parameter('mode', value='sine')],
+              cli_args=['--ros-args', '-r', '__node:=trajectory_3'])
+    assert calls == [(FULL, 0.01)]
+
+
+def test_sine_mode_ignores_failures(make_node, probe):
+    params = SineParams(amplitude=0.8, omega=0.5)
+    make_node(TrajectoryNode, parameter_overrides=[
+        SIM, START0, Parameter('mode', value='sine'),
+        Parameter('sine.amplitude', value=params.amplitude),
+        Parameter('sine.omega', value=params.omega)])
+    probe.advance(1.0)
+    probe.report('/simulator/status', 'joint1')
+    probe.wait_log(Log.INFO, 'sine mode: actuator failures do not change the reference')
+    _, samples = _samples(probe.advance(2.0))
+    for t, p, v, a in samples:
+        assert_allclose((p[0], v[0], a[0]), sine_reference(params, t), rtol=0, atol=1e-12)

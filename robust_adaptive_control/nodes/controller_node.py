@@ -48,8 +48,10 @@ from robust_adaptive_control.control.pd import PdJointGains
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.nodes.conversions import FAILED_JOINTS_KEY
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
+from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import running
@@ -589,20 +591,15 @@ class ControllerNode(Node):
     def _on_simulator_status(self, msg: DiagnosticStatus) -> None:
         """Notification: joints the simulator lists as failed; a restore or reset undoes it."""
         values = {kv.key: kv.value for kv in msg.values}
-        if 'failed_joints' not in values:
+        text = values.get(FAILED_JOINTS_KEY)
+        if text is None:
             return
-        listed = [name for name in values['failed_joints'].split(',') if name]
-        index = {name: j for j, name in enumerate(self._joint_names)}
-        unknown = [name for name in listed if name not in index]
-        actuated = self.law.actuated
-        passive = [name for name in listed if name in index and index[name] not in actuated]
-        if unknown or passive:
-            self._log('status', f'simulator status ignored: failed_joints '
-                      f'{values["failed_joints"]!r} names {"unknown" if unknown else "passive"} '
-                      f'joint(s) {unknown or passive}; the law knows {list(self._joint_names)}',
-                      error=True)
+        passive = tuple(j not in self.law.actuated for j in range(self._n))
+        try:
+            failed = set(parse_failed_joints(text, self._joint_names, passive))
+        except ValueError as err:
+            self._log('status', f'simulator status ignored: {err}', error=True)
             return
-        failed = {index[name] for name in listed}
         step = _number(values.get('step'))
         t = _number(values.get('sim_time'))
         changed = False

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import math
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -162,3 +163,38 @@ def point_stamped_values(msg: PointStamped) -> tuple[int, float, float, float]:
     """Read a ``PointStamped``: ``(stamp_ns, x, y, z)`` (ns, m)."""
     point = msg.point
     return time_to_ns(msg.header.stamp), point.x, point.y, point.z
+
+
+# ---- actuator failure reports (simulator ~/status, controller ~/failures) -----------------
+
+FAILED_JOINTS_KEY = 'failed_joints'
+"""KeyValue key of the failed joints (comma-separated names) in a DiagnosticStatus report."""
+
+
+def failed_joints_value(status: DiagnosticStatus) -> str | None:
+    """Return the ``failed_joints`` value of a failure report, or None if it has no such key."""
+    return next((kv.value for kv in status.values if kv.key == FAILED_JOINTS_KEY), None)
+
+
+def parse_failed_joints(text: str, joint_names: Sequence[str],
+                        passive: Sequence[bool]) -> frozenset[int]:
+    """
+    Parse a ``failed_joints`` value: comma-separated joint names, ``''`` for none.
+
+    :param text: the value, e.g. ``'joint3'`` or ``'joint2,joint3'``.
+    :param joint_names: the arm's joint names, in joint order.
+    :param passive: the design split (True: no actuator by design).
+    :return: the 0-based indices of the failed joints.
+    :raises ValueError: naming an unknown joint, or one that has no actuator by design.
+    """
+    failed = set()
+    for name in (part.strip() for part in text.split(',')) if text.strip() else ():
+        if name not in joint_names:
+            raise ValueError(f'failed_joints {text!r} names an unknown joint {name!r} '
+                             f'(arm.joint_names: {list(joint_names)})')
+        joint = joint_names.index(name)
+        if passive[joint]:
+            raise ValueError(f'failed_joints {text!r} names {name}, which has no actuator by '
+                             'design (arm.passive_joints), so it cannot fail')
+        failed.add(joint)
+    return frozenset(failed)

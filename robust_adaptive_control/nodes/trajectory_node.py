@@ -7,14 +7,19 @@ the node converts parameters into a plan, samples windows of it with
 ``use_sim_time``), and publishes them, the planned path with the nonsingular region boundary
 (``~/path``, latched) and a ``diagnostics`` status that names the reason of every refusal.
 A circle refused at start publishes no reference at all; the node stays alive so that a valid
-``ros2 param set`` starts it. See docs/trajectory.md.
+``ros2 param set`` starts it. Actuator failures reported on ``simulator/status`` and
+``controller/failures`` (key ``failed_joints``) re-plan the remaining circle for the new
+active/passive split with :func:`..planning.failure_replan.replan_after_failure`. See
+docs/trajectory.md.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import partial
 import math
+from time import monotonic
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -37,16 +42,27 @@ from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes.conversions import failed_joints_value
 from robust_adaptive_control.nodes.conversions import NS_PER_S
+from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
+from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
 from robust_adaptive_control.planning.circle import circle_path_samples
 from robust_adaptive_control.planning.circle import CircleParams
+from robust_adaptive_control.planning.failure_replan import Decision
+from robust_adaptive_control.planning.failure_replan import DEFAULT_BLEND_TIME
+from robust_adaptive_control.planning.failure_replan import DEFAULT_MARGIN
+from robust_adaptive_control.planning.failure_replan import failed_joints_phrase
+from robust_adaptive_control.planning.failure_replan import POLICIES
+from robust_adaptive_control.planning.failure_replan import prefetch_failure_maps
+from robust_adaptive_control.planning.failure_replan import replan_after_failure
+from robust_adaptive_control.planning.failure_replan import TASK_DIM
 from robust_adaptive_control.planning.reference_source import change_plan
 from robust_adaptive_control.planning.reference_source import describe
 from robust_adaptive_control.planning.reference_source import Plan
@@ -55,6 +71,7 @@ from robust_adaptive_control.planning.reference_source import plan_sine
 from robust_adaptive_control.planning.reference_source import Verdict
 from robust_adaptive_control.planning.reference_stream import sample_window
 from robust_adaptive_control.planning.sine import SineParams
+from robust_adaptive_control.planning.singularity import check_circle
 from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import SingularityMap
 from trajectory_msgs.msg import JointTrajectory
@@ -75,6 +92,9 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 CIRCLE_NAMES = ('circle.center', 'circle.radius', 'circle.period', 'circle.phase',
                 'circle.laps')
 SINE_NAMES = ('sine.amplitude', 'sine.omega')
+# Failure sources (relative names, remappable): DiagnosticStatus with the key failed_joints.
+FAILURE_TOPICS = ('simulator/status', 'controller/failures')
+THROTTLE = 10.0  # s between two log lines about the same malformed message of one source
 _NOMINAL = nominal_arm('default')
 _DEFAULT_CIRCLE = CircleParams()
 _DEFAULT_SINE = SineParams()
@@ -112,7 +132,22 @@ TABLE = (
     ParamSpec('arm.inertias', list(_NOMINAL.inertias), "planner's arm: nominal link inertias "
               'about their centre of mass (kg m^2)', read_only=True),
     ParamSpec('arm.passive_joints', list(_NOMINAL.passive), "planner's arm: true for each "
-              'joint without an actuator, in joint order', read_only=True),
+              'joint without an actuator by design, in joint order', read_only=True),
+    ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(_NOMINAL.n)], "planner's arm: "
+              'joint names as used in failed_joints of the failure reports, one unique name '
+              'per link, in joint order', read_only=True),
+    ParamSpec('failure_policy', 'stop', 'what to stream when the remaining circle is not '
+              "nonsingular for the split left by an actuator failure: 'stop' (come to rest at "
+              "the reference point of the failure), 'shrink' (largest safe concentric circle, "
+              "else stop) or 'continue' (keep it); a point already unsafe always brakes",
+              constraints='stop | shrink | continue'),
+    ParamSpec('failure_blend_time', DEFAULT_BLEND_TIME, 'length of the stop or shrink '
+              'transition after an actuator failure (s), > 0', range=(0.0, 60.0)),
+    ParamSpec('failure_margin', DEFAULT_MARGIN, 'clearance of a shrunk circle from the '
+              'semi-singular region of the new split (m), >= 0', range=(0.0, 1.0)),
+    ParamSpec('prefetch_failure_maps', True, 'circle mode: load the singularity maps of the '
+              'splits one actuator failure away at start, so that a re-plan never waits for a '
+              'map', read_only=True),
     ParamSpec('sample_period', 0.01, 'time between reference samples (s), > 0',
               read_only=True, range=(1e-4, 1.0)),
     ParamSpec('horizon', 1.0, 'time covered by each window after its first sample (s), longer '
@@ -153,6 +188,12 @@ class TrajectoryConfig:
     :param exit_when_done: exit after the reference ends.
     :param duration: reference length for exit_when_done (s), 0 = the mode's own.
     :param settle_time: (s).
+    :param joint_names: joint names of the arm, one per link (failure reports name them).
+    :param failure_policy: one of ``POLICIES``: what to do when the remaining circle is unsafe
+        for the split left by a failure.
+    :param failure_blend_time: stop or shrink transition after a failure (s).
+    :param failure_margin: clearance of a shrunk circle from the semi-singular region (m).
+    :param prefetch_failure_maps: load the maps of the splits one failure away at start.
     """
 
     mode: str
@@ -170,6 +211,11 @@ class TrajectoryConfig:
     exit_when_done: bool
     duration: float
     settle_time: float
+    joint_names: tuple[str, ...]
+    failure_policy: str
+    failure_blend_time: float
+    failure_margin: float
+    prefetch_failure_maps: bool
 
     @property
     def geometry(self) -> CircleParams | SineParams:
@@ -197,6 +243,17 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
     arm = PlanarArmParams(lengths=p['arm.link_lengths'], com=p['arm.com'],
                           masses=p['arm.masses'], inertias=p['arm.inertias'],
                           passive=p['arm.passive_joints'])
+    names = tuple(p['arm.joint_names'])
+    if len(names) != arm.n or any(not name for name in names) or len(set(names)) != arm.n:
+        raise ValueError(f'arm.joint_names needs one unique, non-empty name per link ({arm.n}); '
+                         f'got {list(names)}')
+    if p['failure_policy'] not in POLICIES:
+        raise ValueError(f"failure_policy must be one of {list(POLICIES)} (got "
+                         f"{p['failure_policy']!r})")
+    if not p['failure_blend_time'] > 0.0:
+        raise ValueError(f"failure_blend_time must be positive (got {p['failure_blend_time']} s)")
+    if not (math.isfinite(p['failure_margin']) and p['failure_margin'] >= 0.0):
+        raise ValueError(f"failure_margin must be zero or positive (got {p['failure_margin']} m)")
     return TrajectoryConfig(
         mode=p['mode'],
         circle=CircleParams(center=p['circle.center'], radius=p['circle.radius'],
@@ -207,7 +264,9 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
         sample_period=p['sample_period'], horizon=p['horizon'], publish_period=publish_period,
         blend_time=p['blend_time'], frame_id=p['frame_id'],
         exit_when_done=p['exit_when_done'], duration=p['duration'],
-        settle_time=p['settle_time'])
+        settle_time=p['settle_time'], joint_names=names, failure_policy=p['failure_policy'],
+        failure_blend_time=p['failure_blend_time'], failure_margin=p['failure_margin'],
+        prefetch_failure_maps=p['prefetch_failure_maps'])
 
 
 def _line_strip(marker_id: int, ns: str, frame_id: str, points: Any,
@@ -270,13 +329,25 @@ class TrajectoryNode(Node):
         self._names = ARM_REFERENCE_NAMES if config.mode == 'circle' else JOINT_REFERENCE_NAMES
         self._smap: SingularityMap | None = None
         self._path_pub = None
+        # Failures: the latest set of each source, their union (applied), the last decision.
+        self._reported = {topic: frozenset() for topic in FAILURE_TOPICS}
+        self._failed: frozenset[int] = frozenset()
+        self._decision: Decision | None = None
+        self._run_end = -math.inf  # s: a failure never shortens an exit_when_done run
+        self._logged: dict[tuple[str, str], float] = {}
+        self._sine_failure_logged = False
         if config.mode == 'circle':
             # From the planning cache (memory, then disk); computed once if absent.
             self._smap = get_singularity_map(config.arm, config.eps_d)
+            if config.prefetch_failure_maps:
+                self._prefetch(config)
             self._path_pub = self.create_publisher(MarkerArray, '~/path', PATH_QOS)
         self._ref_pub = self.create_publisher(JointTrajectory, 'reference', REFERENCE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', DIAGNOSTICS_QOS)
         self.add_on_set_parameters_callback(self._check_change)
+        self._failure_subs = [
+            self.create_subscription(DiagnosticStatus, topic, partial(self._on_report, topic),
+                                     STATUS_QOS) for topic in FAILURE_TOPICS]
         self._start(config, self._first_start_time(config))
         self.create_timer(config.publish_period, self._publish_reference)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
@@ -350,6 +421,9 @@ class TrajectoryNode(Node):
 
     def _plan_change(self, config: TrajectoryConfig) -> Verdict:
         now = self._now()
+        if self._smap is None:
+            return Verdict(False, f'no circle can be tracked: {self._split_words()}, fewer than '
+                                  f'{TASK_DIM} actuators remain')
         if self._plan is None:
             start = max(now + config.start_delay, config.start_time)
             return plan_circle(config.circle, start, self._smap)
@@ -360,6 +434,131 @@ class TrajectoryNode(Node):
         pending, self._pending = self._pending, None
         if pending is not None:
             self._accept(pending)
+
+    # ------------------------------------------------------------------ actuator failures
+
+    def _prefetch(self, config: TrajectoryConfig) -> None:
+        try:
+            count = prefetch_failure_maps(config.arm, config.eps_d)
+        except ValueError as err:  # a split the core refuses (e.g. a degenerate last link)
+            self.get_logger().warning(f'could not load every map one failure away: {err}')
+            return
+        self.get_logger().debug(f'{count} singularity maps one actuator failure away loaded')
+
+    def _on_report(self, topic: str, status: DiagnosticStatus) -> None:
+        """Take the ``failed_joints`` of one source; apply the union of all sources."""
+        text = failed_joints_value(status)
+        if text is None:
+            return
+        config = self.params.config
+        try:
+            failed = parse_failed_joints(text, config.joint_names, config.arm.passive)
+        except ValueError as err:
+            self._log_malformed(topic, str(err))
+            return
+        self._reported[topic] = failed
+        self._apply_failures(frozenset().union(*self._reported.values()))
+
+    def _log_malformed(self, topic: str, problem: str) -> None:
+        # Keyed by source and problem: rclpy's throttle keys on the call site, so one
+        # repeating bad report would hide every other one.
+        now, key = monotonic(), (topic, problem)
+        if now - self._logged.get(key, -math.inf) < THROTTLE:
+            return
+        self._logged[key] = now
+        name = self._failure_subs[FAILURE_TOPICS.index(topic)].topic_name
+        self.get_logger().error(f'ignoring a malformed failure report on {name}: {problem}')
+
+    def _apply_failures(self, failed: frozenset[int]) -> None:
+        config = self.params.config
+        gained, lost = failed - self._failed, self._failed - failed
+        if not gained and not lost:
+            return
+        self._failed = failed
+        if config.mode == 'sine':
+            if not self._sine_failure_logged:
+                self.get_logger().info('sine mode: actuator failures do not change the '
+                                       'reference (the joint command needs no path check)')
+                self._sine_failure_logged = True
+            return
+        try:
+            self._smap = self._split_map()
+            if gained:
+                self._replan(gained)
+            else:
+                self._restored(lost)
+        except ValueError as err:  # the core refuses the new split's data
+            self.get_logger().error(f'cannot re-plan after {self._split_words()}: {err}; the '
+                                    'reference is unchanged')
+            self._status = (DiagnosticStatus.ERROR, f'cannot re-plan: {err}')
+            self._publish_diagnostics()
+
+    def _passive_mask(self) -> tuple[bool, ...]:
+        passive = self.params.config.arm.passive
+        return tuple(p or j in self._failed for j, p in enumerate(passive))
+
+    def _split_words(self) -> str:
+        return failed_joints_phrase(self.params.config.arm, self._passive_mask())
+
+    def _split_map(self) -> SingularityMap | None:
+        """Get the map of the current split (None when fewer than two actuators remain)."""
+        config, mask = self.params.config, self._passive_mask()
+        if sum(not p for p in mask) < TASK_DIM:
+            return None
+        return get_singularity_map(config.arm.with_passive(mask), config.eps_d)
+
+    def _replan(self, gained: frozenset[int]) -> None:
+        config = self.params.config
+        if self._plan is None:
+            words = (f'{self._names_of(gained)} failed before any reference was streamed; a '
+                     'start is checked against the new split')
+            self.get_logger().warning(words)
+            self._status = (DiagnosticStatus.ERROR, f'no reference: {words}')
+            self._publish_path(config.circle, accepted=False)
+            self._publish_diagnostics()
+            return
+        self._run_end = max(self._run_end, self._plan.t_end)
+        decision = replan_after_failure(
+            config.arm, self._passive_mask(), self._plan, self._now(), config.failure_policy,
+            config.eps_d, blend_time=config.failure_blend_time, margin=config.failure_margin)
+        self._plan, self._decision = decision.plan, decision
+        if decision.action == 'brake':
+            self.get_logger().error(decision.reason)
+            self._status = (DiagnosticStatus.ERROR, decision.reason)
+        elif decision.ok:
+            self.get_logger().info(decision.reason)
+            self._status = (DiagnosticStatus.OK, decision.reason)
+        else:
+            self.get_logger().warning(decision.reason)
+            self._status = (DiagnosticStatus.WARN, decision.reason)
+        self._publish_path(decision.plan.geometry,
+                           accepted=decision.ok or decision.action == 'shrink')
+        self._publish_reference()
+        self._publish_diagnostics()
+
+    def _restored(self, lost: frozenset[int]) -> None:
+        if not self._failed:
+            self._decision = None
+        kept = 'no reference yet' if self._plan is None else 'the current reference is kept'
+        words = (f'{self._names_of(lost)} restored; {kept}, later changes are checked against '
+                 f'the split with passive joints [{self._passive_names()}]')
+        self.get_logger().info(words)
+        if self._plan is None:
+            geometry = self.params.config.circle
+            self._status = (DiagnosticStatus.ERROR, f'no reference: {words}')
+        else:
+            geometry = self._plan.geometry
+            self._status = (DiagnosticStatus.OK, words)
+        accepted = self._plan is not None and self._smap is not None and check_circle(
+            self._smap, geometry).ok
+        self._publish_path(geometry, accepted)
+        self._publish_diagnostics()
+
+    def _names_of(self, joints: frozenset[int]) -> str:
+        return ','.join(self.params.config.joint_names[j] for j in sorted(joints))
+
+    def _passive_names(self) -> str:
+        return self._names_of(frozenset(j for j, p in enumerate(self._passive_mask()) if p))
 
     def destroy_node(self) -> None:
         """Unregister the clock jump callback, then destroy the node."""
@@ -374,7 +573,7 @@ class TrajectoryNode(Node):
             return self._plan.t_start + config.duration
         if config.mode == 'sine':
             return self._plan.t_start + SINE_RUN_TIME
-        return self._plan.t_end
+        return max(self._plan.t_end, self._run_end)
 
     def _publish_reference(self) -> None:
         if self._plan is None:
@@ -403,7 +602,9 @@ class TrajectoryNode(Node):
         self._publish_reference()
 
     def _publish_path(self, circle: CircleParams, accepted: bool) -> None:
-        self._path_pub.publish(path_markers(circle, accepted, self._smap.nonsingular_radius,
+        # No map (fewer than two actuators left): no nonsingular region, a zero-radius boundary.
+        radius = 0.0 if self._smap is None else self._smap.nonsingular_radius
+        self._path_pub.publish(path_markers(circle, accepted, radius,
                                             self.params.config.frame_id))
 
     def _publish_diagnostics(self) -> None:
@@ -414,6 +615,10 @@ class TrajectoryNode(Node):
             values += [KeyValue(key='reference', value=describe(self._plan.geometry)),
                        KeyValue(key='t_start', value=f'{self._plan.t_start:.9f}'),
                        KeyValue(key='t_end', value=f'{self._plan.t_end:.9f}')]
+        values += [KeyValue(key='failed_joints', value=self._names_of(self._failed)),
+                   KeyValue(key='passive_joints', value=self._passive_names()),
+                   KeyValue(key='failure_action',
+                            value='' if self._decision is None else self._decision.action)]
         status = DiagnosticStatus(level=level, name=STATUS_NAME, message=message,
                                   hardware_id=self.get_name(), values=values)
         diag = DiagnosticArray(status=[status])

@@ -13,7 +13,9 @@ its bag. Importing this module needs neither ``launch`` nor rclpy; only
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from dataclasses import field
 import os
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,9 @@ class DemoScenario:
     :param headless: the :mod:`robust_adaptive_control.scenarios` name of the same run.
     :param duration: default length of the reference (s): one 5 s lap, or the 150 s of
         spec 4.2.
+    :param extra: further parameters per node, on top of those of :func:`node_parameters`
+        (the actuator-failure scenarios: a fully actuated arm and the failure schedule).
+    :param description: one line for ``--help`` and the README.
     """
 
     name: str
@@ -52,6 +57,8 @@ class DemoScenario:
     reference: str
     headless: str
     duration: float
+    extra: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    description: str = ''
 
     @property
     def run_time(self) -> float:
@@ -59,11 +66,48 @@ class DemoScenario:
         return self.duration + SETTLE_TIME
 
 
+FAILURE_TIME = 2.5  # s: the actuator fails half-way round the 5 s circle
+FAILURE_TORQUE_LIMIT = 10.0  # N m per joint, as in the headless failure scenarios
+FULLY_ACTUATED = [False, False, False]
+
+
+def failure_parameters(joint: str, policy: str = 'stop') -> dict[str, dict[str, Any]]:
+    """
+    Node parameters of a failure scenario: fully actuated arm, ``joint`` fails at 2.5 s.
+
+    The controller runs the fail-over law (failures from the simulator status and from the
+    applied efforts), the trajectory node re-plans for the split left by the failure.
+
+    :param joint: the joint name whose actuator fails (``joint1`` .. ``joint3``).
+    :param policy: the trajectory node's ``failure_policy``.
+    """
+    return {
+        'simulator': {'arm.passive_joints': FULLY_ACTUATED, 'failure.joint': joint,
+                      'failure.time': FAILURE_TIME},
+        'controller': {'arm.passive_joints': FULLY_ACTUATED,
+                       'arm.torque_limit': [FAILURE_TORQUE_LIMIT] * 3},
+        'trajectory': {'arm.passive_joints': FULLY_ACTUATED, 'failure_policy': policy},
+    }
+
+
 SCENARIOS: dict[str, DemoScenario] = {s.name: s for s in (
-    DemoScenario('arm_cartesian', 'arm', 'cartesian', 'circle', 'arm_default', 5.0),
-    DemoScenario('arm_pd', 'arm', 'pd', 'circle', 'arm_pd', 5.0),
-    DemoScenario('joint_mrac', 'joint', 'mrac', 'sine', 'mrac_default', 150.0),
-    DemoScenario('joint_pd', 'joint', 'pd', 'sine', 'mrac_pd', 150.0),
+    DemoScenario('arm_cartesian', 'arm', 'cartesian', 'circle', 'arm_default', 5.0,
+                 description='3-link arm, joint 3 passive, robust adaptive Cartesian law, '
+                 'default circle'),
+    DemoScenario('arm_pd', 'arm', 'pd', 'circle', 'arm_pd', 5.0,
+                 description='the same arm and circle with the PD baseline'),
+    DemoScenario('joint_mrac', 'joint', 'mrac', 'sine', 'mrac_default', 150.0,
+                 description='space-manipulator joint, MRAC with the robust term, sine input'),
+    DemoScenario('joint_pd', 'joint', 'pd', 'sine', 'mrac_pd', 150.0,
+                 description='the same joint with the PD baseline'),
+    DemoScenario('arm_failure', 'arm', 'failover', 'circle', 'arm_failure_joint3_notified',
+                 5.0, failure_parameters('joint3'),
+                 description='fully actuated arm, joint 3 actuator fails at 2.5 s: switch to '
+                 'the underactuated law, the circle stays safe and is kept'),
+    DemoScenario('arm_failure_joint2', 'arm', 'failover', 'circle', 'arm_failure_joint2',
+                 5.0, failure_parameters('joint2'),
+                 description='fully actuated arm, joint 2 actuator fails at 2.5 s: no safe '
+                 'Cartesian task is left, the planner stops the reference and the arm brakes'),
 )}
 
 
@@ -126,8 +170,11 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
     trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,
                   'duration': float(duration or scenario.duration), 'settle_time': SETTLE_TIME,
                   'use_sim_time': True}
-    return {'recorder': {}, 'trajectory': trajectory, 'controller': controller,
-            'simulator': simulator}
+    out = {'recorder': {}, 'trajectory': trajectory, 'controller': controller,
+           'simulator': simulator}
+    for node, values in scenario.extra.items():
+        out[node].update(values)
+    return out
 
 
 def config_dir() -> Path:

@@ -184,7 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
                                'and analyse the recorded bag.')
     parser.add_argument('--scenario', choices=sorted(SCENARIOS), default='arm_cartesian',
                         help='model and law: arm_cartesian, arm_pd (3-link arm, circle), '
-                             'joint_mrac, joint_pd (space joint, sine) (default: %(default)s)')
+                             'joint_mrac, joint_pd (space joint, sine), arm_failure, '
+                             'arm_failure_joint2 (fully actuated arm that loses the actuator '
+                             'of joint 3 / joint 2 at 2.5 s) (default: %(default)s)')
     parser.add_argument('--duration', type=float, metavar='S',
                         help="seconds of reference (default: the scenario's, 5 s for the "
                              'circle, 150 s for the sine); the run lasts 0.5 s longer')

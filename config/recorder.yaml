@@ -9,6 +9,7 @@
       - end_effector
       - reference
       - controller/state
+      - controller/failures
       - trajectory/path
       - simulator/status
       - diagnostics

@@ -21,6 +21,9 @@ from robust_adaptive_control.cli import analyze
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.scenarios import run_scenario
 from std_msgs.msg import Float64MultiArray
+from test_bag_log import failure_topics
+from test_bag_log import simulator_status
+from test_bag_log import STATUS_TYPE
 from test_bag_log import write_run_bag
 
 LOOSE = ('det_min', 'det_min_nominal', 'mismatch_max')  # recomputed from q: round-off only
@@ -61,6 +64,7 @@ def test_json_of_an_arm_bag_equals_the_headless_metrics(capsys, bags, runs):
     _assert_same(got, metrics.metrics(runs['arm_default']))
     assert set(STAT_KEYS) <= set(got)
     assert got['model'] == 'arm' and got['det_source'] == REAL_SOURCE
+    assert 'actuator_failure' not in got  # no failure recorded: no section, output as before
     assert got == analyze.analyze_bag(bags['arm_default'])
 
 
@@ -187,3 +191,68 @@ def test_subprocess_prints_no_traceback(bags, tmp_path):
                             timeout=120)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)['copy']['model'] == 'arm'
+
+
+# ---------------------------------------------------------------- actuator failure (issue 7)
+
+
+@pytest.fixture(scope='module')
+def failure_run():
+    return run_scenario('arm_failure_joint3')
+
+
+@pytest.fixture(scope='module')
+def failure_bags(failure_run, tmp_path_factory):
+    folder = tmp_path_factory.mktemp('failure_bags')
+    odd = failure_topics(failure_run, failure_times='joint3=abc')
+    return {'failure': write_run_bag(folder / 'failure', failure_run,
+                                     extra=failure_topics(failure_run)),
+            'odd_status': write_run_bag(folder / 'odd_status', failure_run, extra=odd)}
+
+
+def test_failure_section_in_json_and_table(capsys, failure_bags, bags):
+    from robust_adaptive_control.analysis.failure_events import SECTION_KEYS
+
+    got = _run_json(capsys, failure_bags['failure'])['failure']
+    section = got['actuator_failure']
+    assert list(section) == list(SECTION_KEYS)
+    assert section['failure_time'] == 2.5 and section['failed_joint'] == 2
+    assert section['switch_time'] == pytest.approx(2.55, abs=1e-12)
+    assert section['detection_delay'] == pytest.approx(0.05, abs=1e-12)
+    assert section['detection_source'] == 'effort' and section['braking'] is False
+    assert section['passive_torque_max'] == 0.0
+    assert section['error_rms_before_failure'] < section['error_rms_after_switch'] < 2e-3
+    assert analyze.main([str(failure_bags['failure']), str(bags['arm_short'])]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == ''
+    rows = {line.split()[0]: line.split() for line in captured.out.splitlines()[2:]
+            if line.strip()}
+    assert rows['actuator_failure.switch_time'][1:3] == ['s', '2.55']
+    assert rows['actuator_failure.failure_time'][1:3] == ['s', '2.5']
+    assert rows['actuator_failure.error_max_after_failure'][1] == 'm'
+    assert rows['actuator_failure.passive_torque_max'][1:4] == ['N', 'm', '0']
+    assert rows['actuator_failure.detection_source'][1:] == ['effort']  # blank for the run without
+    assert 'actuator_failure' not in rows
+
+
+def test_malformed_failure_status_warns_and_still_analyses(failure_bags, tmp_path, capsys):
+    result = subprocess.run([sys.executable, '-m', 'robust_adaptive_control.cli.analyze',
+                             '--json', str(failure_bags['odd_status'])],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert 'Traceback' not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert lines and all(line.startswith('analyze: warning: ') for line in lines)
+    assert any("failure_times entry 'joint3=abc'" in line for line in lines)
+    section = json.loads(result.stdout)['odd_status']['actuator_failure']
+    assert section['failure_time'] == 2.5  # the message's sim_time
+    # A status message whose bytes end early: one error line, exit 1.
+    bag = write_run_bag(tmp_path / 'cut_status', run_scenario('arm_default', duration=0.1),
+                        extra={'simulator/status': (
+                            STATUS_TYPE,
+                            [(5, serialize_message(simulator_status(5, 1e-3))[:30])])})
+    assert analyze.main([str(bag)]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('analyze: error: ')
+    assert '/simulator/status message is malformed' in lines[0]

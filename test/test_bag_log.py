@@ -9,7 +9,12 @@ later, the controller state 10 us after the command).
 
 from collections.abc import Callable
 from collections.abc import Collection
+from collections.abc import Mapping
+from collections.abc import Sequence
+from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 from geometry_msgs.msg import PointStamped
 import numpy as np
 from numpy.testing import assert_allclose
@@ -17,6 +22,7 @@ import pytest
 from rclpy.serialization import serialize_message
 from robust_adaptive_control.analysis import bag_log
 from robust_adaptive_control.analysis import metrics
+from robust_adaptive_control.analysis.failure_events import SECTION_KEYS
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import fill_joint_state
@@ -49,7 +55,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
                   latency: Callable[[int], int] = jitter_latency,
                   drop_states: Collection[int] = (), drop_commands: Collection[int] = (),
                   drop_controller_states: Collection[int] = (),
-                  republish: Collection[int] = ()):
+                  republish: Collection[int] = (),
+                  extra: Mapping[str, tuple[str, Sequence[tuple[int, Any]]]] | None = None):
     """
     Write a headless run as the simulator, controller and trajectory nodes would publish it.
 
@@ -62,6 +69,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
     :param drop_commands: steps whose ``effort_commands`` message the recorder lost.
     :param drop_controller_states: steps whose ``controller/state`` the recorder lost.
     :param republish: steps whose state the lockstep simulator sent twice (0.1 ms apart).
+    :param extra: more topics (name relative to ``namespace``) -> (type, [(step k, message or
+        its bytes)]), each message logged just after the state of step k.
     :return: the bag folder.
     """
     sc = log.scenario
@@ -83,8 +92,16 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
             writer.add_topic(topic['controller/state'], 'sensor_msgs/msg/JointState')
         if arm:
             writer.add_topic(topic['end_effector'], 'geometry_msgs/msg/PointStamped')
+        by_step: dict[int, list[tuple[str, Any]]] = {}
+        for name, (type_name, items) in (extra or {}).items():
+            writer.add_topic(f'{namespace}/{name}', type_name)
+            for k, msg in items:
+                by_step.setdefault(k, []).append((f'{namespace}/{name}', msg))
         for k in range(log.t.size):
             now = T0 + k * MS
+            for name, msg in by_step.get(k, ()):
+                data = msg if isinstance(msg, bytes) else serialize_message(msg)
+                writer.write(name, data, now + 3)
             if k % REFERENCE_EVERY == 0:
                 window = sample_window(ref_fn, k * sc.dt, 1.0, 0.01)
                 msg = window_to_trajectory(window, ARM_REFERENCE_NAMES if arm
@@ -394,3 +411,187 @@ def test_cdr_reader_reads_the_float64_array_and_refuses_other_encodings():
     assert bag_log.parse_float64_array(serialize_message(msg)) == (1.5, -2.5)
     with pytest.raises(BagError, match='not plain CDR'):
         bag_log.CdrReader(b'\x00\x03\x00\x00')
+
+
+# ---------------------------------------------------------------- actuator failure (issue 7)
+
+STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
+FAILURE_TIME = 2.5  # s, the arm_failure_* scenarios
+
+
+def status_message(values: Mapping[str, str], level: int = 0, name: str = 'simulator: status',
+                   message: str = 'ok'):
+    """Build a DiagnosticStatus as the simulator (or the controller) publishes it."""
+    return DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                            hardware_id='arm',
+                            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+
+def simulator_status(k: int, dt: float, failed: str = '', failure_times: str = ''):
+    """``simulator/status`` at state k (contract keys; ``failed`` comma-separated names)."""
+    return status_message({'model': 'arm', 'step': str(k), 'sim_time': f'{k * dt:.9f}',
+                           'active_joints': 'joint1,joint2' if failed else
+                           'joint1,joint2,joint3', 'passive_joints': '',
+                           'failed_joints': failed, 'failure_times': failure_times},
+                          level=1 if failed else 0)
+
+
+def failure_topics(run: RunLog, *, failure_times: str | None = None,
+                   switch_time: str | None = None) -> dict:
+    """
+    ``simulator/status`` every second and at the failure, ``controller/failures`` at the switch.
+
+    :param failure_times: the failure message's ``failure_times`` (default: the true one).
+    :param switch_time: the ``controller/failures`` ``switch_time`` text (default: the run's).
+    """
+    dt, events = run.scenario.dt, run.events
+    name = f'joint{events["failed_joint"] + 1}'
+    k_fail = round(events['failure_time'] / dt)
+    times = (f'{name}={events["failure_time"]:.9f}' if failure_times is None
+             else failure_times)
+    status = [(k, simulator_status(k, dt)) for k in range(0, k_fail, 1000)]
+    status.append((k_fail, simulator_status(k_fail, dt, name, times)))
+    status += [(k, simulator_status(k, dt, name, times))
+               for k in range(k_fail + 500, run.t.size, 1000)]
+    k_switch = round(events['switch_time'] / dt)
+    braking = events['decision_action'] == 'brake'
+    failures = status_message(
+        {'failed_joints': name, 'passive_joints': name,
+         'switch_time': f'{events["switch_time"]:.9f}' if switch_time is None else switch_time,
+         'source': events['detection_source'],
+         'detection_latency_steps': str(events['detection_latency_steps']),
+         'braking': str(braking).lower()},
+        level=2 if braking else 1, name='controller: failures', message='switched')
+    return {'simulator/status': (STATUS_TYPE, status),
+            'controller/failures': (STATUS_TYPE, [(k_switch, failures)])}
+
+
+@pytest.fixture(scope='module')
+def failure_run():
+    return run_scenario('arm_failure_joint3')
+
+
+@pytest.fixture(scope='module')
+def failure_log(failure_run, tmp_path_factory):
+    bag = write_run_bag(tmp_path_factory.mktemp('bags') / 'arm_failure_joint3', failure_run,
+                        extra=failure_topics(failure_run))
+    return bag_log.read_bag_log(bag)
+
+
+def test_failure_bag_gives_the_events_of_the_headless_run(failure_log, failure_run):
+    log, expected = failure_log, failure_run.events
+    assert log.warnings == ()
+    assert log.topics['simulator_status'] == '/simulator/status'
+    assert log.topics['controller_failures'] == '/controller/failures'
+    assert log.events == {
+        'failure_time': FAILURE_TIME, 'failed_joint': 2, 'failed_joint_name': 'joint3',
+        'failed_joints': [2], 'switch_time': expected['switch_time'],
+        'detection_source': 'effort', 'detection_latency_steps': 3, 'braking': False,
+        'decision_action': expected['decision_action']}
+    # Contract: state k_fail + 1 is the first with effort 0 on the failed joint.
+    after = log.t > FAILURE_TIME + 1e-9
+    assert np.all(log.effort[after, 2] == 0.0)
+    assert np.abs(log.effort[~after, 2]).max() > 0.0
+    assert_allclose(log.applied()[:-1], failure_run.applied[:-1], rtol=0, atol=0)
+
+
+def test_failure_bag_gives_the_failure_metrics_of_the_headless_run(failure_log, failure_run):
+    from robust_adaptive_control.control.failover import failure_metrics
+
+    got = bag_log.bag_metrics(failure_log)['actuator_failure']
+    expected = failure_metrics(failure_run, FAILURE_TIME, 2)
+    # Same arrays and the same function: equal, except the switch-relative recovery time
+    # (0 here), whose step time is an integer-ns stamp in the bag.
+    for key, value in expected.items():
+        assert_allclose(got[key], value, rtol=0, atol=1e-12 if key == 'recovery_time_1cm'
+                        else 0.0, err_msg=key)
+    assert got['passive_torque_max'] == 0.0 and got['recovery_time_1cm'] == 0.0
+    assert got['detection_latency_steps'] == 3 and got['detection_source'] == 'effort'
+    assert got['failed_joint'] == 2 and got['failed_joint_name'] == 'joint3'
+    run = failure_run
+    err = np.hypot(run.signals['e_x'], run.signals['e_y'])
+    settled = (run.t >= 2.0 - 1e-9) & (run.t < FAILURE_TIME - 1e-9)
+    assert got['error_rms_before_failure'] == pytest.approx(np.sqrt(np.mean(err[settled] ** 2)),
+                                                            rel=1e-12)
+    assert got['error_rms_after_switch'] == metrics.rms_after(run.t, err, expected['switch_time'])
+    # docs/failover.md: 1.5 mm RMS after the switch, max 3.37 mm after the failure.
+    assert 1e-3 < got['error_rms_after_switch'] < 2e-3
+    assert got['error_max_after_failure'] < 5e-3
+    assert list(got) == list(SECTION_KEYS)
+
+
+def test_bag_without_a_failure_has_no_failure_section(arm_log):
+    assert arm_log.events == {} and arm_log.warnings == ()
+    assert 'actuator_failure' not in bag_log.bag_metrics(arm_log)
+
+
+def test_controller_state_alone_gives_the_switch(failure_run, tmp_path):
+    # No simulator/status, no controller/failures: the fail-over law's signals only.
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'signals_only', failure_run))
+    assert log.events['failure_time'] is None
+    assert log.events['failed_joint'] == 2
+    assert log.events['switch_time'] == failure_run.events['switch_time']
+    assert log.events['detection_latency_steps'] == 3
+    assert log.events['detection_source'] is None
+    got = bag_log.bag_metrics(log)['actuator_failure']
+    assert got['switch_time'] == failure_run.events['switch_time']
+    for key in ('failure_time', 'detection_delay', 'error_max_after_failure',
+                'error_rms_before_failure', 'passive_torque_max'):
+        assert got[key] is None, key
+    assert got['error_at_switch'] == pytest.approx(0.0009, abs=1e-4)
+
+
+def test_status_alone_gives_the_failure_without_a_switch(tmp_path):
+    # A law without fail-over (arm_fully_actuated: the r = 3 Cartesian law) and a simulator
+    # status that reports joint 3 failed at 0.2 s: the bag knows the failure but no switch.
+    run = run_scenario('arm_fully_actuated', duration=0.4)
+    dt = run.scenario.dt
+    status = [(0, simulator_status(0, dt)),
+              (200, simulator_status(200, dt, 'joint3', 'joint3=0.200000000'))]
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'no_switch', run, extra={
+        'simulator/status': (STATUS_TYPE, status)}))
+    assert log.events['failure_time'] == 0.2 and log.events['switch_time'] is None
+    got = bag_log.bag_metrics(log)['actuator_failure']
+    assert got['failure_time'] == 0.2 and got['switch_time'] is None
+    assert got['detection_delay'] is None and got['error_rms_after_switch'] is None
+    # This run's plant never failed, so the joint's effort is not 0: reported as recorded.
+    assert got['passive_torque_max'] == pytest.approx(
+        np.abs(run.applied[run.t >= 0.2 - 1e-9, 2][:-1]).max())
+
+
+def test_malformed_status_values_are_ignored_with_a_warning(failure_run, tmp_path):
+    topics = failure_topics(failure_run, failure_times='joint3=abc,bogus', switch_time='soon')
+    status_type, status = topics['simulator/status']
+    status.insert(1, (500, simulator_status(500, failure_run.scenario.dt, 'joint9')))
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'odd', failure_run, extra=topics))
+    warnings = '\n'.join(log.warnings)
+    assert "failure_times entry 'joint3=abc'" in warnings
+    assert "'bogus' is not name=seconds" in warnings
+    assert "failed joint 'joint9'" in warnings
+    assert "switch_time 'soon'" in warnings
+    assert 'using the sim_time 2.500000000 s' in warnings
+    # Repeated status messages do not repeat a warning.
+    assert len(log.warnings) == len(set(log.warnings)) == 5
+    # The failure time falls back to the message's sim_time; the switch to the signals.
+    assert log.events['failure_time'] == FAILURE_TIME
+    assert log.events['switch_time'] == failure_run.events['switch_time']
+    assert bag_log.bag_metrics(log)['actuator_failure']['detection_delay'] == pytest.approx(0.05)
+
+
+def test_truncated_status_message_is_a_bag_error(short_arm_run, tmp_path):
+    data = serialize_message(simulator_status(0, 1e-3))[:30]
+    bag = write_run_bag(tmp_path / 'cut', short_arm_run, extra={
+        'simulator/status': (STATUS_TYPE, [(10, data)])})
+    with pytest.raises(BagError, match='a /simulator/status message is malformed'):
+        bag_log.read_bag_log(bag)
+
+
+@pytest.mark.parametrize('values', [{}, {'failed_joints': 'joint3', 'failure_times': ''},
+                                    {'k': 'v\u00e9', 'empty': ''}])
+def test_diagnostic_status_parser_agrees_with_the_schema_decoder(values):
+    data = serialize_message(status_message(values, level=2, name='n', message='m'))
+    got = bag_log.parse_diagnostic_status(data)
+    assert (got.level, got.name, got.message, got.hardware_id) == (2, 'n', 'm', 'arm')
+    assert got.values == values
+    decoded = _schema_decode(STATUS_TYPE, data)
+    assert {kv.key: kv.value for kv in decoded.values} == got.values

@@ -456,3 +456,100 @@ def test_exit_descriptions():
     assert demo.describe_exit(0) == 'exit status 0'
     assert demo.describe_exit(1) == 'exit status 1'
     assert demo.describe_exit(-signal.SIGKILL) == 'killed by SIGKILL'
+
+
+# ---- actuator failures (issue 7) -------------------------------------------------------------
+
+FAILURE_TIME = 2.5  # s: both failure scenarios (launch_common.FAILURE_TIME)
+# Stated in the README: after a joint-3 failure the tip error stays below 5 mm and is back below
+# the 1 cm band of spec 5 within 0.1 s of the switch (measured: 3.4 mm, never left the band).
+FAILURE_ERROR_BOUND = 0.005  # m
+FAILURE_RECOVERY = 0.1  # s after the switch
+# Notified through the simulator status: the switch comes with the state of the failure step, or
+# a step later when the status reaches the controller after that state; detection from the
+# effort alone takes at most 50 ms here (docs/failover.md).
+SWITCH_DELAY_MAX = 0.05  # s
+
+
+def kinetic_energy(log) -> np.ndarray:
+    """T = q'^T M(q) q' / 2 (J) per step, with the real arm data of config/simulator.yaml."""
+    from robust_adaptive_control.cli.analyze import load_arm_yaml
+    from robust_adaptive_control.dynamics.planar_arm import mass_matrix
+
+    arm = load_arm_yaml(config_file('simulator'))
+    return np.array([0.5 * qd @ mass_matrix(arm, q) @ qd for q, qd in zip(log.q, log.qd,
+                                                                            strict=True)])
+
+
+@pytest.mark.ros
+def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
+    # The issue's lockstep test: fully actuated arm on the default circle, joint 3's actuator
+    # fails at 2.5 s; the controller switches to the underactuated law and keeps tracking.
+    run = runs.get('lockstep_arm_failure', 'arm_failure', '--lockstep')
+    assert_succeeded(run)
+    assert_simulator_topics_complete(run)
+    assert_controller_topics_complete(run)
+    failure = run.record['actuator_failure']
+    assert failure['failed_joint_name'] == 'joint3' and failure['failure_time'] == FAILURE_TIME
+    assert failure['detection_source'] in ('status', 'effort')
+    switch = failure['switch_time']
+    assert FAILURE_TIME <= switch <= FAILURE_TIME + SWITCH_DELAY_MAX
+    assert failure['braking'] is False
+    assert failure['error_max_after_failure'] < FAILURE_ERROR_BOUND
+    assert failure['recovery_time_1cm'] is not None
+    assert failure['recovery_time_1cm'] <= FAILURE_RECOVERY
+    assert max(failure['torque_peak_after_switch']) < 10.0  # within the saturation limits
+    # From the recorded states and commands themselves: joint 3 got torque before the failure,
+    # exactly none after it, and its command slot is exactly 0 from the switch on.
+    log = run.analysis[0]
+    after_failure = log.t > FAILURE_TIME + 0.5 * DT  # state k_fail + 1 on: the first step
+    assert np.any(log.effort[~after_failure & (log.t > 0.0), 2] != 0.0)
+    assert np.all(log.effort[after_failure, 2] == 0.0)
+    assert failure['passive_torque_max'] == 0.0
+    switched = log.t >= switch - 0.5 * DT
+    assert np.all(log.command[switched & log.answered, 2] == 0.0)
+    assert np.all(log.signals['failed_joint_2'][switched & log.answered] == 1.0)
+    assert np.all(log.signals['failed_joint_2'][~switched & log.answered] == 0.0)
+    # The bag shows the failure (simulator status) and the switch (controller failures).
+    assert run.record['published_and_recorded']['/controller/failures']['recorded'] >= 2
+    assert run.record['published_and_recorded']['/simulator/status']['recorded'] >= 2
+    trajectory_log = (run.output / 'logs' / 'trajectory.log').read_text()
+    assert 'after joint 3 failed, the remaining path' in trajectory_log
+    if switch == FAILURE_TIME:
+        # Notified at the failure step: the same run as the headless arm_failure_joint3_notified.
+        headless = run_scenario('arm_failure_joint3_notified', duration=run.answered_steps * DT)
+        from robust_adaptive_control.control.failover import failure_metrics
+        expected = failure_metrics(headless, FAILURE_TIME, 2)
+        for key in ('error_max_after_failure', 'error_at_switch', 'passive_torque_max'):
+            assert failure[key] == pytest.approx(expected[key], rel=RTOL, abs=ATOL), key
+
+
+@pytest.mark.ros
+def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
+    # Joint 2 free: the circle lies outside the new split's nonsingular disc; the planner says so
+    # (no safe rest point: brake), the controller brakes, and the arm's kinetic energy can only
+    # fall: no silent divergence.
+    run = runs.get('lockstep_arm_failure_joint2', 'arm_failure_joint2', '--lockstep')
+    assert_succeeded(run)
+    failure = run.record['actuator_failure']
+    assert failure['failed_joint_name'] == 'joint2' and failure['braking'] is True
+    assert failure['passive_torque_max'] == 0.0
+    trajectory_log = (run.output / 'logs' / 'trajectory.log').read_text()
+    assert 'after joint 2 failed' in trajectory_log and 'braking' in trajectory_log
+    controller_log = (run.output / 'logs' / 'controller.log').read_text()
+    assert 'braking: no Cartesian task is safe' in controller_log
+    log = run.analysis[0]
+    k = int(np.argmax(log.t >= failure['switch_time'] - 0.5 * DT))
+    energy = kinetic_energy(log)[k:]
+    assert np.all(np.diff(energy) <= 1e-9 * energy[0]), 'the kinetic energy grew while braking'
+    assert energy[-1] < 0.8 * energy[0]
+    # The brake torques the controller computed for each state (controller/state is paired with
+    # the state by its stamp; effort_commands carry none): tau = -0.1 q' on joints 1 and 3.
+    braked = log.answered[k:]
+    qd = log.qd[k:][braked]
+    for j in (0, 2):
+        assert_allclose(log.signals[f'tau_raw_{j}'][k:][braked], -0.1 * qd[:, j], rtol=0.0,
+                        atol=1e-12)
+    assert np.all(log.signals['tau_raw_1'][k:][braked] == 0.0)
+    assert np.all(log.signals['braking'][k:][braked] == 1.0)
+    assert np.all(log.effort[k + 1:, 1] == 0.0)

@@ -7,6 +7,7 @@ import pytest
 from robust_adaptive_control.analysis import plots
 from robust_adaptive_control.analysis.bag_log import read_bag_log
 from robust_adaptive_control.scenarios import run_scenario
+from test_bag_log import failure_topics
 from test_bag_log import write_run_bag
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
@@ -17,12 +18,14 @@ JOINT_FIGURES = ('angle', 'rate', 'input', 'gains', 'error', 'latency')
 @pytest.fixture(scope='module')
 def bags(tmp_path_factory):
     folder = tmp_path_factory.mktemp('plot_bags')
+    failure = run_scenario('arm_failure_joint3')
     return {
         'arm': write_run_bag(folder / 'arm', run_scenario('arm_default', duration=1.0)),
         'pd': write_run_bag(folder / 'pd', run_scenario('arm_pd', duration=1.0)),
         'joint': write_run_bag(folder / 'joint', run_scenario('mrac_default', duration=2.0)),
         'bare': write_run_bag(folder / 'bare', run_scenario('arm_default', duration=0.3),
                               controller_state=False),
+        'failure': write_run_bag(folder / 'failure', failure, extra=failure_topics(failure)),
     }
 
 
@@ -85,3 +88,28 @@ def test_plotting_leaves_no_pyplot_state(bags, tmp_path):
     result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr
+
+
+def _labels(ax):
+    return [line.get_label() for line in ax.get_lines() if not line.get_label().startswith('_')]
+
+
+def test_failure_bag_figures_mark_the_failure_and_the_switch(bags, tmp_path):
+    log = read_bag_log(bags['failure'])
+    fig = plots.arm_error_figure(log)
+    norm_panel = fig.axes[1]
+    labels = _labels(norm_panel)
+    assert 'joint 3 fails, t = 2.500 s' in labels
+    assert 'switch (effort), t = 2.550 s' in labels
+    legend = [text.get_text() for text in norm_panel.get_legend().get_texts()]
+    assert 'joint 3 fails, t = 2.500 s' in legend
+    # Both panels get the lines, the components' panel unlabelled.
+    assert [line.get_xdata()[0] for line in fig.axes[0].get_lines()][-2:] == pytest.approx(
+        [2.5, 2.55])
+    assert 'switch (effort), t = 2.550 s' in _labels(plots.torque_figure(log).axes[0])
+    written = plots.plot_bag(log, tmp_path)
+    assert [p.name for p in written] == [f'failure_{n}.png' for n in ARM_FIGURES
+                                         if n != 'passive']  # fully actuated by design
+    # A run without a failure has no such lines.
+    assert not any('fails' in label for label in _labels(
+        plots.arm_error_figure(read_bag_log(bags['arm'])).axes[1]))

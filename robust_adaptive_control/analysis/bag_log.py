@@ -49,6 +49,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 from robust_adaptive_control.analysis import metrics
+from robust_adaptive_control.analysis.failure_events import failure_events
+from robust_adaptive_control.analysis.failure_events import failure_section
 from robust_adaptive_control.analysis.loop_stats import command_steps
 from robust_adaptive_control.analysis.loop_stats import loop_stats
 from robust_adaptive_control.analysis.loop_stats import LoopStats
@@ -77,6 +79,8 @@ ROLES = {
     'controller_state': ('controller/state', 'sensor_msgs/msg/JointState'),
     'reference': ('reference', 'trajectory_msgs/msg/JointTrajectory'),
     'end_effector': ('end_effector', 'geometry_msgs/msg/PointStamped'),
+    'simulator_status': ('simulator/status', 'diagnostic_msgs/msg/DiagnosticStatus'),
+    'controller_failures': ('controller/failures', 'diagnostic_msgs/msg/DiagnosticStatus'),
 }
 """Topic role -> (name relative to the run's namespace, expected message type)."""
 MODELS = ('arm', 'joint')
@@ -157,6 +161,12 @@ class CdrReader:
 
     def _align(self, size: int) -> None:
         self.offset += -(self.offset - 4) % size
+
+    def uint8(self) -> int:
+        """Read an unsigned 8-bit integer (``byte``, ``uint8``)."""
+        value = self.data[self.offset]
+        self.offset += 1
+        return value
 
     def uint32(self) -> int:
         """Read an unsigned 32-bit integer."""
@@ -300,6 +310,37 @@ def parse_point_stamped(data: bytes) -> tuple[int, float, float]:
     return stamp, cdr.float64(), cdr.float64()
 
 
+class DiagnosticStatus(NamedTuple):
+    """A ``diagnostic_msgs/msg/DiagnosticStatus`` as read from the bag."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: dict[str, str]
+
+
+def parse_diagnostic_status(data: bytes) -> DiagnosticStatus:
+    """
+    Read a serialized ``diagnostic_msgs/msg/DiagnosticStatus`` (``simulator/status``).
+
+    :param data: CDR bytes.
+    :return: level, name, message, hardware_id and the ``values`` as ``{key: value}`` (a
+        repeated key keeps its last value).
+    :raises struct.error: the data end early.
+    """
+    cdr = CdrReader(data)
+    if cdr.offset >= len(data):
+        raise struct.error('the message ends before its level')
+    level = cdr.uint8()
+    name, message, hardware_id = cdr.string(), cdr.string(), cdr.string()
+    values = {}
+    for _ in range(cdr.uint32()):
+        key = cdr.string()
+        values[key] = cdr.string()
+    return DiagnosticStatus(level, name, message, hardware_id, values)
+
+
 # ---------------------------------------------------------------- collecting messages
 
 
@@ -321,6 +362,8 @@ class _Collected:
     buffer: ReferenceBuffer | None = None
     reference_names: tuple[str, ...] = ()
     end_effector: _Stream = field(default_factory=_Stream)
+    status: _Stream = field(default_factory=_Stream)
+    failures: _Stream = field(default_factory=_Stream)
     parse_states: JointStateParser = field(default_factory=JointStateParser)
     parse_signals: JointStateParser = field(default_factory=JointStateParser)
 
@@ -378,20 +421,33 @@ def _on_end_effector(out: _Collected, log_ns: int, data: bytes) -> None:
     out.end_effector.rows.append((x, y))
 
 
+def _on_status(out: _Collected, log_ns: int, data: bytes) -> None:
+    out.status.log_ns.append(log_ns)
+    out.status.rows.append(parse_diagnostic_status(data).values)
+
+
+def _on_failures(out: _Collected, log_ns: int, data: bytes) -> None:
+    out.failures.log_ns.append(log_ns)
+    out.failures.rows.append(parse_diagnostic_status(data).values)
+
+
 _HANDLERS = {'joint_states': _on_state, 'effort_commands': _on_command,
              'controller_state': _on_signals, 'reference': _on_reference,
-             'end_effector': _on_end_effector}
+             'end_effector': _on_end_effector, 'simulator_status': _on_status,
+             'controller_failures': _on_failures}
 
 
 def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collected:
     """Read and parse the messages of the run's topics, in log-time order."""
     out = _Collected()
     by_topic = {topic: _HANDLERS[role] for role, topic in roles.items() if topic is not None}
+    topic = ''
     try:
         for item in iter_raw(bag, list(by_topic)):
-            by_topic[item.topic](out, item.log_time_ns, item.data)
-    except (struct.error, UnicodeDecodeError) as err:
-        raise BagError(f'a message is malformed ({err})') from err
+            topic = item.topic
+            by_topic[topic](out, item.log_time_ns, item.data)
+    except (struct.error, UnicodeDecodeError, IndexError) as err:
+        raise BagError(f'a {topic} message is malformed ({err})') from err
     return out
 
 
@@ -519,6 +575,7 @@ class MetricLog:
     signals: dict[str, Array]
     active: tuple[int, ...]
     passive: tuple[int, ...]
+    applied: Array | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -557,6 +614,10 @@ class BagLog:
     :param nominal: nominal data used for ``det_min_nominal`` and ``mismatch_max``.
     :param arm_source: words saying where ``arm`` came from.
     :param nominal_source: words saying where ``nominal`` came from.
+    :param events: the actuator failure, as ``RunLog.events``
+        (:data:`~.failure_events.EVENT_KEYS`: ``failure_time``, ``failed_joint`` (0-based),
+        ``switch_time``, ``detection_source``, ...), empty when the bag shows none.
+    :param warnings: sentences about recorded values that could not be read (ignored).
     """
 
     path: Path
@@ -588,6 +649,8 @@ class BagLog:
     nominal: PlanarArmParams | None
     arm_source: str
     nominal_source: str
+    events: dict[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     def error(self) -> Array:
         """Tracking error per step: (N, 2) ``(e_x, e_y)`` (arm, m) or (N,) ``e`` (joint, rad)."""
@@ -613,7 +676,19 @@ class BagLog:
             model=self.model, t=self.t[keep], q=self.q[keep], qd=self.qd[keep],
             command=self.command[keep],
             signals={name: values[keep] for name, values in self.signals.items()},
-            active=self.active, passive=self.passive)
+            active=self.active, passive=self.passive, applied=self.applied()[keep])
+
+    def applied(self) -> Array:
+        """
+        Torque applied over the step that starts at each row (N m), shape (N, n).
+
+        ``RunLog.applied``: the effort of the next row (the effort of a state is the torque of
+        the step that ended there); the last row repeats its own effort (the bag ends before
+        the next state), so a maximum over rows is one over recorded efforts.
+        """
+        if self.effort.shape[0] == 0:
+            return self.effort.copy()
+        return np.vstack([self.effort[1:], self.effort[-1:]])
 
 
 def _states(raw: _Collected, path: Path) -> tuple[IntArray, IntArray, IntArray, Array]:
@@ -814,6 +889,8 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         p = p_d = None
         _joint_signals(signals, q, raw.buffer, t, loop.dt, mrac_gains)
     ee = raw.end_effector
+    events, warnings = failure_events(raw.status.rows, raw.failures.rows, t, signals,
+                                      layout.names)
     return BagLog(
         path=path, name=bag_name(path), model=layout.model, joint_names=layout.names,
         topics=dict(roles), counts=dict(counts), t=t, stamp_ns=row_stamps, q=q, qd=qd,
@@ -824,7 +901,8 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         end_effector=np.asarray(ee.rows, dtype=float).reshape(-1, 2), active=layout.active,
         passive=layout.passive, loop=loop, arm=real, nominal=nominal,
         arm_source='' if real is None else (arm_source or REAL_SOURCE),
-        nominal_source='' if real is None else f'nominal pattern {nominal_pattern!r}')
+        nominal_source='' if real is None else f'nominal pattern {nominal_pattern!r}',
+        events=events, warnings=warnings)
 
 
 def _loop(raw: _Collected, stamps: IntArray, logs: IntArray, roles: Mapping[str, str | None],
@@ -899,7 +977,10 @@ def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, 
     :param after: start times (s) of the error windows; default :data:`DEFAULT_AFTER` of the
         model. The spec keys are always there; other start times add ``error_rms_after_<T>s``
         and ``error_max_after_<T>s``.
-    :return: ``{key: value}`` in a stable order, plain JSON types (None where unknown).
+    :return: ``{key: value}`` in a stable order, plain JSON types (None where unknown); an arm
+        bag with an actuator failure adds ``actuator_failure``
+        (:func:`.failure_events.failure_section`: failure and switch times, errors before and
+        after, torques), absent otherwise.
     """
     view = log.metric_log()
     after = DEFAULT_AFTER[log.model] if after is None else tuple(after)
@@ -916,4 +997,6 @@ def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, 
     out.update(log.loop.as_dict())
     out['control_steps'] = log.loop.control_steps
     out['duration'] = float(log.t[-1] - log.t[0]) if log.t.size else 0.0
+    if log.events and log.model == 'arm':
+        out['actuator_failure'] = failure_section(view, log.events, DEFAULT_AFTER['arm'][0])
     return _json_value(out)

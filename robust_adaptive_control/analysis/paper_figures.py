@@ -364,13 +364,7 @@ def failure_figure(detected: Any, notified: Any) -> Figure:
     for log, label in ((detected, 'detected from efforts'), (notified, 'notified')):
         err = np.linalg.norm(log.p - log.p_d, axis=1) * 1e3
         top.semilogy(log.t, np.maximum(err, 1e-4), label=f'||e||, {label}')
-    events = detected.events
-    for key, style, text in (('failure_time', 'k--', 'joint 3 fails'),
-                             ('switch_time', 'r:', 'switch (detected)')):
-        if events.get(key) is not None:
-            top.axvline(events[key], color=style[0], linestyle=style[1:], linewidth=1.0,
-                        label=f'{text}, t = {events[key]:.3f} s')
-            bottom.axvline(events[key], color=style[0], linestyle=style[1:], linewidth=1.0)
+    plots.mark_failure((top, bottom), detected.events, 'joint 3 fails', 'switch (detected)')
     top.axhline(10.0, color='0.5', linestyle=':', label='1 cm')
     top.set_ylabel('tip error (mm, log scale)')
     top.legend(loc='lower left', fontsize=8)

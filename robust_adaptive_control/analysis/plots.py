@@ -6,18 +6,21 @@ the singularity map (spec 1.5), tip error (x, y, norm), active torques, adaptive
 estimates, passive joint angle and rate. Joint (after Liu et al., Figs. 1-3): angle th against
 the reference-model output thm, rate th' against thm', control input u, adaptive gains
 k0..k2. Both: tracking error and the state-to-answer latency histogram. Several runs: overlaid
-error norm and torques. Every function builds its own :class:`~matplotlib.figure.Figure`, so no
-global figure state is created or left behind.
+error norm and torques. A run with an actuator failure (``BagLog.events``) has the failure and
+the switch times marked on its error and torque figures. Every function builds its own
+:class:`~matplotlib.figure.Figure`, so no global figure state is created or left behind.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from collections.abc import Mapping
 from collections.abc import Sequence
 import math
 import os
 from pathlib import Path
 import re
+from typing import Any
 
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
@@ -60,6 +63,37 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def _has(log: BagLog, names: Sequence[str]) -> bool:
     return all(name in log.signals and np.isfinite(log.signals[name]).any() for name in names)
+
+
+def mark_failure(axes: Sequence[Any], events: Mapping[str, Any], failure_text: str,
+                 switch_text: str) -> None:
+    """
+    Mark the failure and the switch times with vertical lines (docs/failover.md).
+
+    :param axes: the panels; the first one's lines carry the labels (``<text>, t = ... s``).
+    :param events: ``failure_time`` and ``switch_time`` (s, None or absent: not drawn), as
+        ``RunLog.events`` or ``BagLog.events``.
+    :param failure_text: label of the failure line (``'joint 3 fails'``).
+    :param switch_text: label of the switch line.
+    """
+    for key, colour, style, text in (('failure_time', 'k', '--', failure_text),
+                                     ('switch_time', 'r', ':', switch_text)):
+        value = events.get(key)
+        if value is None:
+            continue
+        for i, ax in enumerate(axes):
+            label = {'label': f'{text}, t = {value:.3f} s'} if i == 0 else {}
+            ax.axvline(value, color=colour, linestyle=style, linewidth=1.0, **label)
+
+
+def _mark_bag_failure(axes: Sequence[Any], log: BagLog) -> None:
+    events = log.events
+    if not events:
+        return
+    joint = events.get('failed_joint')
+    source = events.get('detection_source')
+    mark_failure(axes, events, 'actuator failure' if joint is None else f'joint {joint + 1} fails',
+                 f'switch ({source})' if source else 'switch')
 
 
 # ---------------------------------------------------------------- arm
@@ -111,6 +145,7 @@ def arm_error_figure(log: BagLog) -> Figure:
     top.legend(loc='upper right', fontsize='small')
     bottom.semilogy(log.t, np.linalg.norm(err, axis=1), color='k', linewidth=1.0, label='||e||')
     bottom.axhline(10.0, color='0.5', linestyle=':', label='1 cm')
+    _mark_bag_failure((bottom, top), log)  # labelled in the norm panel's legend
     bottom.set_ylabel('||e|| (mm, log scale)')
     bottom.set_xlabel('time (s)')
     bottom.legend(loc='upper right', fontsize='small')
@@ -123,6 +158,7 @@ def torque_figure(log: BagLog) -> Figure:
     fig, (ax,) = _figure()
     for col, joint in enumerate(log.active):
         ax.plot(log.t, log.command[:, col], label=f'tau_{joint + 1}')
+    _mark_bag_failure((ax,), log)
     ax.set_xlabel('time (s)')
     ax.set_ylabel('torque (N m)')
     ax.legend(loc='upper right', fontsize='small')

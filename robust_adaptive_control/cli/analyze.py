@@ -3,9 +3,11 @@ Command line: metrics, loop statistics and figures of recorded runs, read withou
 
 ``analyze BAG [BAG ...]`` prints one table with a column per bag (spec 3.1 metrics, the loop
 statistics, saturation share, torque RMS); ``--json`` prints ``{"<bag>": {...}}`` with the same
-keys; ``--plot DIR`` writes PNG figures (and overlaid comparisons for several bags). Bags are
-read with the mcap library (:mod:`robust_adaptive_control.recording.bag_reader`); nothing here
-imports rclpy. docs/analysis.md defines every number.
+keys (a bag with an actuator failure adds an ``actuator_failure`` object, rows
+``actuator_failure.<key>`` in the table); ``--plot DIR`` writes PNG figures (and overlaid
+comparisons for several bags). Bags are read with the mcap library
+(:mod:`robust_adaptive_control.recording.bag_reader`); nothing here imports rclpy.
+docs/analysis.md defines every number.
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ UNITS = {
     'latency_p50': 'ms', 'latency_p99': 'ms', 'latency_max': 'ms', 'missed_steps': 'count',
     'dropped_messages': 'count', 'control_steps': 'count', 'duration': 's',
 }
+FAILURE = 'actuator_failure'
+FAILURE_UNITS = {
+    'failure_time': 's', 'failed_joint': 'index', 'switch_time': 's',
+    'detection_latency_steps': 'count', 'detection_delay': 's', 'recovery_time_1cm': 's',
+    'passive_torque_max': 'N m', 'torque_peak_after_switch': 'N m', 'theta_hat_jump': '-',
+}
+"""Units of the ``actuator_failure`` section (its ``error_*`` keys are in m)."""
 NOTE_WIDTH = 99
 ERROR_UNITS = {'arm': 'm', 'joint': 'rad'}
 # Simulator parameter (config/simulator.yaml) -> PlanarArmParams field.
@@ -184,6 +193,9 @@ def format_value(value: Any, scale: float = 1.0) -> str:
 
 
 def _unit(key: str, models: set[str]) -> str:
+    section, dot, name = key.partition('.')
+    if dot and section == FAILURE:
+        return 'm' if name.startswith('error_') else FAILURE_UNITS.get(name, '')
     if key.startswith('error_'):
         return ' / '.join(ERROR_UNITS[m] for m in MODELS if m in models)
     return UNITS.get(key, '')
@@ -194,8 +206,10 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
     Lay out the metrics of several bags as a text table, one column per bag.
 
     :param results: label -> metrics (as from :func:`analyze_bag`).
-    :return: the table with a header, one row per key (first-seen order), and notes.
+    :return: the table with a header, one row per key (first-seen order; the ``actuator_failure``
+        section as ``actuator_failure.<key>`` rows), and notes.
     """
+    results = {label: _flat(metrics) for label, metrics in results.items()}
     keys: list[str] = []
     for metrics in results.values():
         keys.extend(k for k in metrics if k not in keys and k not in NOTE_KEYS)
@@ -211,6 +225,17 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
              for row in rows]
     lines.insert(1, '  '.join('-' * w for w in widths))
     return '\n'.join(lines + [''] + _notes(results))
+
+
+def _flat(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the metrics with the ``actuator_failure`` section as ``<section>.<key>`` rows."""
+    out: dict[str, Any] = {}
+    for key, value in metrics.items():
+        if key == FAILURE and isinstance(value, Mapping):
+            out.update({f'{FAILURE}.{name}': item for name, item in value.items()})
+        else:
+            out[key] = value
+    return out
 
 
 def _notes(results: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -280,8 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     Run ``analyze``.
 
     :param argv: arguments without the program name; default ``sys.argv[1:]``.
-    :return: 0 on success, 1 when a bag cannot be analysed or the figures cannot be written
-        (one line on stderr); argparse exits with 2 on bad arguments.
+    :return: 0 on success (recorded values that could not be read are ignored, one
+        ``analyze: warning:`` line each on stderr), 1 when a bag cannot be analysed or the
+        figures cannot be written (one line on stderr); argparse exits with 2 on bad arguments.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -296,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         except (BagError, ValueError, OSError) as err:
             print(_error_line(bag, err), file=sys.stderr)
             return 1
+        for warning in log.warnings:
+            print(f'{PROG}: warning: {bag}: {warning}', file=sys.stderr)
         logs.append(log)
         results[label] = metrics
     if args.json:

@@ -938,6 +938,8 @@ def report(options: DemoOptions, result: RunResult) -> int:
         write_json(options.output / 'metrics.json', {options.scenario.name: record})
         return EXIT_FAILED
     print_notes(result)
+    for warning in log.warnings:
+        print(f'{PROG}: warning: {bag}: {warning}', file=sys.stderr)
     table = published_and_recorded(result.counts, recorded)
     bands = band_results(options, log, metrics)
     record.update(metrics)

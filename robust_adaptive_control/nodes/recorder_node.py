@@ -41,7 +41,8 @@ from robust_adaptive_control.recording.errors import BagError
 # Relative names resolve in the recorder's namespace, as the publishing nodes' names do.
 DEFAULT_TOPICS = [
     'joint_states', 'effort_commands', 'end_effector', 'reference', 'controller/state',
-    'trajectory/path', 'simulator/status', 'diagnostics', '/clock', '/parameter_events']
+    'controller/failures', 'trajectory/path', 'simulator/status', 'diagnostics', '/clock',
+    '/parameter_events']
 # Keep-last depth of each subscription: 1 s of a 1 kHz topic waits while the process is starved
 # of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept).
 SUBSCRIPTION_DEPTH = 1000

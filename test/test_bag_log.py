@@ -487,7 +487,7 @@ def test_failure_bag_gives_the_events_of_the_headless_run(failure_log, failure_r
         'failure_time': FAILURE_TIME, 'failed_joint': 2, 'failed_joint_name': 'joint3',
         'failed_joints': [2], 'switch_time': expected['switch_time'],
         'detection_source': 'effort', 'detection_latency_steps': 3, 'braking': False,
-        'decision_action': expected['decision_action']}
+        'decision_action': expected['decision_action'], 'decision_reason': None}
     # Contract: state k_fail + 1 is the first with effort 0 on the failed joint.
     after = log.t > FAILURE_TIME + 1e-9
     assert np.all(log.effort[after, 2] == 0.0)
@@ -595,3 +595,41 @@ def test_diagnostic_status_parser_agrees_with_the_schema_decoder(values):
     assert got.values == values
     decoded = _schema_decode(STATUS_TYPE, data)
     assert {kv.key: kv.value for kv in decoded.values} == got.values
+
+
+def test_diagnostic_array_parser_reads_every_status():
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    array = DiagnosticArray(status=[status_message({'a': '1'}, name='x'),
+                                    status_message({}, level=2, name='trajectory: reference',
+                                                   message='why')])
+    array.header.stamp.sec, array.header.frame_id = 3, 'base'
+    got = bag_log.parse_diagnostic_array(serialize_message(array))
+    assert [(s.level, s.name, s.message, s.values) for s in got] == [
+        (0, 'x', 'ok', {'a': '1'}), (2, 'trajectory: reference', 'why', {})]
+    assert bag_log.parse_diagnostic_array(serialize_message(DiagnosticArray())) == ()
+
+
+def test_the_planner_decision_comes_from_the_trajectory_diagnostics(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    run = run_scenario('arm_failure_joint3_notified', duration=3.0)
+    k_fail = round(run.events['failure_time'] / run.scenario.dt)
+
+    def planner(k, action):
+        values = {'mode': 'circle', 'failed_joints': 'joint3' if action else '',
+                  'failure_action': action}
+        return (k, DiagnosticArray(status=[
+            status_message({'state': 'ok'}, name='controller: control loop'),
+            status_message(values, name='trajectory: reference',
+                           message=f'after joint 3 failed: {action}' if action else 'ok')]))
+
+    extra = failure_topics(run)
+    extra['diagnostics'] = ('diagnostic_msgs/msg/DiagnosticArray',
+                            [planner(0, ''), planner(k_fail + 2, 'continue'),
+                             planner(k_fail + 900, 'shrink')])
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'planner', run, extra=extra))
+    assert log.events['decision_action'] == 'continue'
+    assert log.events['decision_reason'] == 'after joint 3 failed: continue'
+    section = bag_log.bag_metrics(log)['actuator_failure']
+    assert section['decision_action'] == 'continue'

@@ -515,6 +515,9 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     assert run.record['published_and_recorded']['/simulator/status']['recorded'] >= 2
     trajectory_log = (run.output / 'logs' / 'trajectory.log').read_text()
     assert 'after joint 3 failed, the remaining path' in trajectory_log
+    # The planner's verdict is in the bag too (the trajectory node's diagnostics).
+    assert failure['decision_action'] == 'continue'
+    assert failure['decision_reason'].startswith('after joint 3 failed, the remaining path')
     if switch == FAILURE_TIME:
         # Notified at the failure step: the same run as the headless arm_failure_joint3_notified.
         headless = run_scenario('arm_failure_joint3_notified', duration=run.answered_steps * DT)
@@ -536,6 +539,8 @@ def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
     assert failure['passive_torque_max'] == 0.0
     trajectory_log = (run.output / 'logs' / 'trajectory.log').read_text()
     assert 'after joint 2 failed' in trajectory_log and 'braking' in trajectory_log
+    assert failure['decision_action'] == 'brake'
+    assert failure['decision_reason'].startswith('after joint 2 failed, the circle is already')
     controller_log = (run.output / 'logs' / 'controller.log').read_text()
     assert 'braking: no Cartesian task is safe' in controller_log
     log = run.analysis[0]

@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 from robust_adaptive_control.analysis import metrics
 from robust_adaptive_control.analysis.failure_events import failure_events
 from robust_adaptive_control.analysis.failure_events import failure_section
+from robust_adaptive_control.analysis.failure_events import PLANNER_STATUS
 from robust_adaptive_control.analysis.loop_stats import command_steps
 from robust_adaptive_control.analysis.loop_stats import loop_stats
 from robust_adaptive_control.analysis.loop_stats import LoopStats
@@ -81,6 +82,7 @@ ROLES = {
     'end_effector': ('end_effector', 'geometry_msgs/msg/PointStamped'),
     'simulator_status': ('simulator/status', 'diagnostic_msgs/msg/DiagnosticStatus'),
     'controller_failures': ('controller/failures', 'diagnostic_msgs/msg/DiagnosticStatus'),
+    'diagnostics': ('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
 }
 """Topic role -> (name relative to the run's namespace, expected message type)."""
 MODELS = ('arm', 'joint')
@@ -329,8 +331,24 @@ def parse_diagnostic_status(data: bytes) -> DiagnosticStatus:
         repeated key keeps its last value).
     :raises struct.error: the data end early.
     """
+    return _read_status(CdrReader(data))
+
+
+def parse_diagnostic_array(data: bytes) -> tuple[DiagnosticStatus, ...]:
+    """
+    Read a serialized ``diagnostic_msgs/msg/DiagnosticArray`` (``diagnostics``): its statuses.
+
+    :param data: CDR bytes.
+    :raises struct.error: the data end early.
+    """
     cdr = CdrReader(data)
-    if cdr.offset >= len(data):
+    cdr.stamp_ns()
+    cdr.string()  # header.frame_id
+    return tuple(_read_status(cdr) for _ in range(cdr.uint32()))
+
+
+def _read_status(cdr: CdrReader) -> DiagnosticStatus:
+    if cdr.offset >= len(cdr.data):
         raise struct.error('the message ends before its level')
     level = cdr.uint8()
     name, message, hardware_id = cdr.string(), cdr.string(), cdr.string()
@@ -364,6 +382,7 @@ class _Collected:
     end_effector: _Stream = field(default_factory=_Stream)
     status: _Stream = field(default_factory=_Stream)
     failures: _Stream = field(default_factory=_Stream)
+    planner: _Stream = field(default_factory=_Stream)
     parse_states: JointStateParser = field(default_factory=JointStateParser)
     parse_signals: JointStateParser = field(default_factory=JointStateParser)
 
@@ -431,10 +450,18 @@ def _on_failures(out: _Collected, log_ns: int, data: bytes) -> None:
     out.failures.rows.append(parse_diagnostic_status(data).values)
 
 
+def _on_diagnostics(out: _Collected, log_ns: int, data: bytes) -> None:
+    # Only the trajectory node's verdicts after a failure: its status names the planner's action.
+    for status in parse_diagnostic_array(data):
+        if status.name == PLANNER_STATUS and status.values.get('failure_action'):
+            out.planner.log_ns.append(log_ns)
+            out.planner.rows.append({**status.values, 'message': status.message})
+
+
 _HANDLERS = {'joint_states': _on_state, 'effort_commands': _on_command,
              'controller_state': _on_signals, 'reference': _on_reference,
              'end_effector': _on_end_effector, 'simulator_status': _on_status,
-             'controller_failures': _on_failures}
+             'controller_failures': _on_failures, 'diagnostics': _on_diagnostics}
 
 
 def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collected:
@@ -890,7 +917,7 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         _joint_signals(signals, q, raw.buffer, t, loop.dt, mrac_gains)
     ee = raw.end_effector
     events, warnings = failure_events(raw.status.rows, raw.failures.rows, t, signals,
-                                      layout.names)
+                                      layout.names, raw.planner.rows)
     return BagLog(
         path=path, name=bag_name(path), model=layout.model, joint_names=layout.names,
         topics=dict(roles), counts=dict(counts), t=t, stamp_ns=row_stamps, q=q, qd=qd,

@@ -39,13 +39,16 @@ Array = NDArray[np.float64]
 
 STATUS_TOPIC = 'simulator/status'
 FAILURES_TOPIC = 'controller/failures'
+PLANNER_STATUS = 'trajectory: reference'
+"""Name of the trajectory node's status in ``diagnostics`` (its ``failure_action`` value)."""
 EVENT_KEYS = ('failure_time', 'failed_joint', 'failed_joint_name', 'failed_joints',
               'switch_time', 'detection_source', 'detection_latency_steps', 'braking',
-              'decision_action')
+              'decision_action', 'decision_reason')
 """Keys of :func:`failure_events` (all present, None where unknown, for a failure run)."""
 SECTION_KEYS = (
     'failure_time', 'failed_joint', 'failed_joint_name', 'switch_time', 'detection_source',
     'detection_latency_steps', 'detection_delay', 'braking', 'decision_action',
+    'decision_reason',
     'error_rms_before_failure', 'error_max_after_failure', 'error_at_switch',
     'error_rms_after_switch', 'recovery_time_1cm', 'passive_torque_max',
     'torque_peak_after_switch', 'theta_hat_jump')
@@ -238,21 +241,26 @@ def signal_events(t: Array, signals: Mapping[str, Array],
 
 
 def failure_events(status: Sequence[Mapping[str, str]], failures: Sequence[Mapping[str, str]],
-                   t: Array, signals: Mapping[str, Array],
-                   joint_names: Sequence[str]) -> tuple[dict[str, Any], tuple[str, ...]]:
+                   t: Array, signals: Mapping[str, Array], joint_names: Sequence[str],
+                   planner: Sequence[Mapping[str, str]] = ()
+                   ) -> tuple[dict[str, Any], tuple[str, ...]]:
     """
     Merge the three sources into one events dict (keys :data:`EVENT_KEYS`).
 
     Failure time and failed joint from ``simulator/status``, else the failed joint from
     ``controller/failures``, else from the signals; the switch time from the signals, else
     ``controller/failures``; source, latency and braking from ``controller/failures``, else the
-    signals; the planner's action from the signals.
+    signals; the planner's action from the signals (a law that re-plans itself), else from the
+    trajectory node's first status in ``diagnostics`` that names one (``failure_action``, its
+    message as ``decision_reason``).
 
     :param status: ``simulator/status`` values per message, log order.
     :param failures: ``controller/failures`` values per message, log order.
     :param t: step times (s), shape (N,).
     :param signals: ``controller/state`` signals aligned to the steps.
     :param joint_names: ``joint_states`` names.
+    :param planner: the trajectory node's statuses with a ``failure_action`` (``values`` plus
+        ``message``), log order.
     :return: ``(events, warnings)``; events is empty when no source shows a failure.
     """
     warnings = _Warnings()
@@ -272,7 +280,10 @@ def failure_events(status: Sequence[Mapping[str, str]], failures: Sequence[Mappi
         switch_time=pick('switch_time', sig, ctl),
         detection_source=ctl.get('detection_source'),
         detection_latency_steps=pick('detection_latency_steps', ctl, sig),
-        braking=pick('braking', ctl, sig), decision_action=sig.get('decision_action'))
+        braking=pick('braking', ctl, sig),
+        decision_action=sig.get('decision_action') or (planner[0]['failure_action']
+                                                        if planner else None),
+        decision_reason=planner[0].get('message') or None if planner else None)
     joint = events['failed_joint']
     events['failed_joint_name'] = None if joint is None else joint_names[joint]
     joints = list(sim.get('failed_joints', []))

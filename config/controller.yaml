@@ -68,6 +68,7 @@
         relative: 0.05          # -, in [0, 1)
         min_effort: 0.05        # N m, a sample counts only when |c| > min_effort
         confirm_steps: 3        # consecutive mismatches that declare a failure
+        history: 50             # recent commands an applied effort is matched against
       policy: stop              # stop | shrink: brake when the point is unsafe; continue: never
       brake_gain: 0.1           # N m s/rad, tau = -brake_gain q' while braking
 

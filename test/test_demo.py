@@ -558,3 +558,20 @@ def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
     assert np.all(log.signals['tau_raw_1'][k:][braked] == 0.0)
     assert np.all(log.signals['braking'][k:][braked] == 1.0)
     assert np.all(log.effort[k + 1:, 1] == 0.0)
+
+
+@pytest.mark.ros
+def test_realtime_failure_run_switches_only_for_the_real_failure(runs):
+    # Realtime, a loaded machine: commands come late and the simulator applies older ones. The
+    # effort check must not take that for a failure (it matches the efforts against the recent
+    # commands); the only switch is the one for joint 3 at or after its failure. No tracking
+    # numbers here: realtime tracking depends on the machine's load.
+    run = runs.get('realtime_arm_failure', 'arm_failure')
+    assert_succeeded(run)
+    failure = run.record['actuator_failure']
+    assert failure['failed_joint_name'] == 'joint3'
+    assert run.analysis[0].events['failed_joints'] == [2]
+    assert failure['switch_time'] >= FAILURE_TIME and failure['braking'] is False
+    assert failure['passive_torque_max'] == 0.0
+    controller_log = (run.output / 'logs' / 'controller.log').read_text()
+    assert controller_log.count('failed (') == 1, controller_log

@@ -114,10 +114,70 @@ def test_report_restore_and_reset():
     ('confirm_steps', 0, 'confirm_steps must be a whole number'),
     ('confirm_steps', 1.5, 'confirm_steps must be a whole number'),
     ('confirm_steps', True, 'confirm_steps must be a whole number'),
+    ('history', 0, 'history must be a whole number >= 1'),
 ])
 def test_bad_detector_settings_are_refused(field, value, match):
     with pytest.raises(ValueError, match=match):
         DetectorSettings(**{field: value})
+
+
+def test_a_late_command_is_matched_not_taken_for_a_failure():
+    # A realtime plant applied the command of two steps before (the newest came late): the
+    # other joints' efforts say which command it was, so nothing is wrong with joint 3.
+    det = FailureDetector(ACTUATED)
+    sent = [(1.0 + 0.3 * k, -2.0 + 0.2 * k, 0.5 - 0.2 * k) for k in range(6)]
+    for k in range(2, 6):
+        applied = sent[k - 2]
+        assert det.update(k * 1e-3, sent[k], applied, sent[k - 1::-1]) == ()
+    assert det.failed == set()
+    # Judged against the newest command only (no history), the same samples are a failure.
+    det = FailureDetector(ACTUATED)
+    found = [det.update(k * 1e-3, sent[k], sent[k - 2]) for k in range(2, 6)]
+    assert sum(len(f) for f in found) > 0
+
+
+def test_a_failure_behind_a_late_command_is_still_found():
+    det = FailureDetector(ACTUATED)
+    sent = [(1.0 + 0.3 * k, -2.0 + 0.2 * k, 0.5 + 0.1 * k) for k in range(8)]
+    found = []
+    for k in range(3, 8):
+        old = sent[k - 3]
+        found += det.update(k * 1e-3, sent[k], (old[0], old[1], 0.0), sent[k - 1::-1])
+    assert [d.joint for d in found] == [2] and found[0].latency_steps == 3
+
+
+def test_no_matching_command_is_inconclusive():
+    # Efforts that match none of the recent commands (an older one, or a foreign plant): the
+    # detector cannot tell what was applied, so it neither counts nor resets.
+    det = FailureDetector(ACTUATED, {'confirm_steps': 2, 'history': 3})
+    sent = [(1.0, -2.0, 0.5), (1.1, -2.1, 0.6), (1.2, -2.2, 0.7)]
+    assert det.update(1e-3, sent[0], (1.0, -2.0, 0.0)) == ()  # one mismatch counted
+    assert det.update(2e-3, sent[2], (5.0, 5.0, 0.0), sent[1::-1]) == ()  # inconclusive
+    (detection,) = det.update(3e-3, sent[2], (1.2, -2.2, 0.0), sent[1::-1])
+    assert detection.joint == 2 and detection.latency_steps == 3
+
+
+def test_a_lagging_plant_does_not_trip_the_law(design):
+    # The fully actuated law on a plant that applies every command 5 steps late (realtime
+    # start-up on a loaded machine): the commands change fast at the start, yet no switch.
+    from robust_adaptive_control.dynamics.plant import ArmPlant
+
+    plant = ArmPlant(nominal_arm('default').with_passive(FULL), Q0)
+    law = make(design, estimates=None, prefetch=False)
+    sent = [(0.0, 0.0, 0.0)] * 5
+    for _ in range(300):
+        state = plant.x
+        result = law.step(plant.t, state[:3], state[3:], reference, effort=plant.applied)
+        sent.append(result.command)
+        plant.step(sent[-6])
+    assert law.switches == [] and law.detector.failed == set()
+    plant.fail_joint(1)
+    for _ in range(100):
+        state = plant.x
+        result = law.step(plant.t, state[:3], state[3:], reference, effort=plant.applied)
+        sent.append(result.command)
+        plant.step(sent[-6])
+    assert [sw.detection.joint for sw in law.switches] == [1]
 
 
 # ---------------------------------------------------------------- the law

@@ -23,10 +23,12 @@ with a failure.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
 from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import replace
+from itertools import islice
 import math
 from typing import Any
 
@@ -74,16 +76,25 @@ class DetectorSettings:
     ``|c| <= min_effort`` (a joint asked for almost nothing cannot show that it lost its
     actuator). Inconclusive samples neither count nor reset.
 
+    Which command was applied: of the last ``history`` commands, the one the other working
+    joints' efforts agree with best (within the same threshold; the newest on a tie); a plant
+    that runs on its own clock (a realtime simulator, hardware) may apply an older command when
+    a new one comes late. When none agrees, the sample is inconclusive: the detector cannot
+    tell which command was applied, so it neither counts nor resets. A joint that is the only
+    one reporting a non-zero effort is judged against the newest command.
+
     :param threshold: absolute part of the mismatch threshold (N m), >= 0.
     :param relative: relative part (-), in [0, 1).
     :param min_effort: smallest |command| that makes a sample conclusive (N m), >= 0.
     :param confirm_steps: consecutive mismatches that declare a failure, >= 1.
+    :param history: commands (newest first) that the applied efforts may come from, >= 1.
     """
 
     threshold: float = 0.02
     relative: float = 0.05
     min_effort: float = 0.05
     confirm_steps: int = 3
+    history: int = 50
 
     def __post_init__(self) -> None:
         fix = object.__setattr__
@@ -97,6 +108,9 @@ class DetectorSettings:
         steps = self.confirm_steps
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
             raise ValueError(f'confirm_steps must be a whole number >= 1 (got {steps!r})')
+        history = self.history
+        if isinstance(history, bool) or not isinstance(history, int) or history < 1:
+            raise ValueError(f'history must be a whole number >= 1 (got {history!r})')
 
 
 @dataclass(frozen=True)
@@ -165,8 +179,8 @@ class FailureDetector:
         if joint in self.actuated:
             self._count[self.actuated.index(joint)] = 0
 
-    def update(self, t: float, commanded: Sequence[float],
-               applied: Sequence[float]) -> tuple[Detection, ...]:
+    def update(self, t: float, commanded: Sequence[float], applied: Sequence[float],
+               earlier: Sequence[Sequence[float]] = ()) -> tuple[Detection, ...]:
         """
         Compare the previous command with the efforts applied over that step.
 
@@ -177,20 +191,26 @@ class FailureDetector:
         :param t: time of the state that reports ``applied`` (s).
         :param commanded: the command of the previous step, one value per actuated joint (N m).
         :param applied: applied efforts of that step, one value per joint (N m).
+        :param earlier: older commands, newest first, that the plant may have applied instead
+            (see :class:`DetectorSettings`); empty: ``commanded`` was applied.
         :return: the failures declared by this sample.
         """
         self._k += 1
-        diffs = self.measure(commanded, applied)
+        self.measure(commanded, applied)
         working = [i for i, j in enumerate(self.actuated) if j not in self.failed]
         if len(working) >= 2 and all(applied[self.actuated[i]] == 0.0 for i in working):
             return ()
         s = self.settings
+        candidates = (commanded, *earlier[:s.history - 1])
         out = []
         for i in working:
-            c = abs(commanded[i])
+            command = self._applied_command(i, working, candidates, applied)
+            if command is None:
+                continue
+            c = abs(command[i])
             if c <= s.min_effort:
                 continue
-            if diffs[i] <= s.threshold + s.relative * c:
+            if abs(command[i] - applied[self.actuated[i]]) <= s.threshold + s.relative * c:
                 self._count[i] = 0
                 continue
             self._count[i] += 1
@@ -200,6 +220,25 @@ class FailureDetector:
                 latency = self._k - self._first_k[i] + 1
                 out.append(self._declare(i, t, 'effort', latency, self._first_t[i]))
         return tuple(out)
+
+    def _applied_command(self, slot: int, working: Sequence[int],
+                         candidates: Sequence[Sequence[float]],
+                         applied: Sequence[float]) -> Sequence[float] | None:
+        """Return the candidate the other working joints' non-zero efforts agree with best."""
+        actuated, s = self.actuated, self.settings
+        others = [i for i in working if i != slot and applied[actuated[i]] != 0.0]
+        if not others or len(candidates) == 1:
+            return candidates[0]
+        # Each candidate's worst deviation on the other joints, in units of the threshold; the
+        # best one (the newest on a tie) if it is within the threshold.
+        best, best_score = None, 1.0
+        for command in candidates:
+            score = max(_deviation(command[i], applied[actuated[i]], s) for i in others)
+            if score < best_score or (best is None and score <= best_score):
+                best, best_score = command, score
+                if score == 0.0:
+                    break
+        return best
 
     def measure(self, commanded: Sequence[float],
                 applied: Sequence[float]) -> tuple[float, ...]:
@@ -221,6 +260,15 @@ class FailureDetector:
         detection = Detection(joint, float(t), source, latency, float(first))
         self.detections.append(detection)
         return detection
+
+
+def _deviation(command: float, applied: float, settings: DetectorSettings) -> float:
+    """Return ``|command - applied|`` in units of the mismatch threshold (inf past a zero one)."""
+    tolerance = settings.threshold + settings.relative * abs(command)
+    difference = abs(command - applied)
+    if tolerance > 0.0:
+        return difference / tolerance
+    return 0.0 if difference == 0.0 else math.inf
 
 
 def failover_signal_names(actuated: Sequence[int]) -> tuple[str, ...]:
@@ -323,6 +371,8 @@ class FailoverLaw:
         self.switches: list[Switch] = []
         self._pending: list[Detection] = []
         self._last_command: tuple[float, ...] | None = None
+        # The commands sent, newest first: the plant may have applied an older one.
+        self._sent: deque[tuple[float, ...]] = deque(maxlen=self.detector.settings.history)
         self._last_t = -math.inf
         self._slots: tuple[int | None, ...] = tuple(range(self.n_commands))
         if prefetch:
@@ -405,6 +455,7 @@ class FailoverLaw:
         self.detector.restore(joint)
         self._rebuild(self.estimates)
         self._last_command = None
+        self._sent.clear()
 
     def clear_failures(self) -> None:
         """Forget every failure and switch (the plant was reset): back to the design split."""
@@ -414,6 +465,7 @@ class FailoverLaw:
         self._pending.clear()
         self._rebuild(theta)
         self._last_command = None
+        self._sent.clear()
 
     def step(self, t: float, q: Sequence[float], qd: Sequence[float], reference: Reference,
              effort: Sequence[float] | None = None) -> StepResult:
@@ -442,6 +494,7 @@ class FailoverLaw:
                   + tuple(raw[k] if k is not None else 0.0 for k in slots)
                   + self._failure_values())
         self._last_command, self._last_t = command, t
+        self._sent.appendleft(command)
         return StepResult(command, values, self.signal_names, inner.saturated, inner.singular)
 
     # ---------------------------------------------------------------- internals
@@ -451,7 +504,8 @@ class FailoverLaw:
         if effort is None or self._last_command is None or not t > self._last_t:
             return
         if self.detect_from_effort:
-            self._pending.extend(self.detector.update(t, self._last_command, effort))
+            earlier = tuple(islice(self._sent, 1, None))
+            self._pending.extend(self.detector.update(t, self._last_command, effort, earlier))
         else:
             self.detector.measure(self._last_command, effort)
 
@@ -527,6 +581,7 @@ class FailoverLaw:
         values = (tuple(known.get(name, NAN) for name in _BASE_NAMES) + raw
                   + self._failure_values())
         self._last_command, self._last_t = command, t
+        self._sent.appendleft(command)
         return StepResult(command, values, self.signal_names, saturated, False)
 
     def _brake_limits(self) -> tuple[float, ...] | None:

@@ -175,6 +175,9 @@ TABLE = [
               read_only=True, range=(0.0, 1e6)),
     ParamSpec('failover.detector.confirm_steps', 3, 'failover: consecutive mismatching steps '
               'that declare a failure (-)', read_only=True, range=(1, 1000)),
+    ParamSpec('failover.detector.history', 50, 'failover: recent commands the applied effort '
+              'is matched against (the other joints tell which one a late plant applied) (-)',
+              read_only=True, range=(1, 1000)),
     ParamSpec('failover.policy', 'stop', "failover: 'stop' or 'shrink': brake (damp the joints "
               'to rest) when the reference point at the switch is outside the nonsingular '
               "region of the new split; 'continue': never brake", read_only=True,
@@ -280,7 +283,8 @@ def build_law(p: Mapping[str, Any]) -> ControlLaw:
                 threshold=p['failover.detector.threshold'],
                 relative=p['failover.detector.relative'],
                 min_effort=p['failover.detector.min_effort'],
-                confirm_steps=p['failover.detector.confirm_steps']),
+                confirm_steps=p['failover.detector.confirm_steps'],
+                history=p['failover.detector.history']),
             detect_from_effort=p['failover.detect_from_effort'], policy=p['failover.policy'],
             brake_gain=p['failover.brake_gain'])
     elif law == 'mrac':

@@ -19,6 +19,7 @@ from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.base import Reference
 from robust_adaptive_control.control.cartesian import CartesianLaw
 from robust_adaptive_control.control.cartesian import CartesianLawNumpy
+from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.mrac import MracLaw
 from robust_adaptive_control.control.pd import PdArmLaw
 from robust_adaptive_control.control.pd import PdJointLaw
@@ -42,6 +43,31 @@ def time_law(law: ControlLaw, states: list, times: list[float],
             samples[k] = clock() - start
     finally:
         gc.enable()
+    samples *= 1e-3
+    return float(np.median(samples)), float(np.percentile(samples, 99))
+
+
+def time_failover(steps: int) -> tuple[float, float]:
+    """Median and p99 of one ``FailoverLaw.step`` with the effort check (us), no failure."""
+    log = run_scenario('arm_fully_actuated', duration=steps * 1e-3)
+    full = nominal_arm('default').with_passive((False, False, False))
+    law = FailoverLaw(full, dt=1e-3, prefetch=False)
+    reference = build_reference(get_scenario('arm_fully_actuated'))
+    rows = [(float(t), tuple(map(float, q)), tuple(map(float, qd)), tuple(map(float, a)))
+            for t, q, qd, a in zip(log.t, log.q, log.qd, np.vstack([np.zeros((1, 3)),
+                                                                   log.applied[:-1]]),
+                                   strict=True)]
+    samples = np.empty(len(rows))
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for k, (t, q, qd, effort) in enumerate(rows):
+            start = clock()
+            law.step(t, q, qd, reference, effort=effort)
+            samples[k] = clock() - start
+    finally:
+        gc.enable()
+    assert not law.switches, 'the healthy run switched'
     samples *= 1e-3
     return float(np.median(samples)), float(np.percentile(samples, 99))
 
@@ -71,6 +97,7 @@ def law_table(steps: int) -> list[tuple[str, float, float]]:
         ('pd arm', PdArmLaw(nominal)),
     ]
     rows = [(label, *time_law(law, arm_states, arm_t, arm_ref)) for label, law in arm_laws]
+    rows.append(('failover (r = 3, effort check)', *time_failover(steps)))
     for label, law in (('mrac', MracLaw()), ('pd joint', PdJointLaw())):
         rows.append((label, *time_law(law, joint_states, joint_t, joint_ref)))
     return rows

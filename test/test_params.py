@@ -206,3 +206,22 @@ def test_main_reports_a_refused_configuration():
 
     assert params.main(refused, args=[]) == 1
     assert not rclpy.ok()
+
+
+def test_main_keeps_or_restores_the_signal_handlers():
+    import signal
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    assert params.main(_StopsItself, args=[]) == 0
+    assert {sig: signal.getsignal(sig) for sig in before} == before  # a caller that goes on
+    try:
+        # A process entry point: the stop flag stays in charge until the interpreter exits, so
+        # a second SIGINT (a terminal's Ctrl-C under ros2 launch) raises nothing.
+        assert params.main(_StopsItself, args=[], restore_signals=False) == 0
+        assert signal.getsignal(signal.SIGINT) is params._request_stop
+        signal.raise_signal(signal.SIGINT)  # would raise KeyboardInterrupt with the default
+        assert params._STOP.is_set()
+    finally:
+        params._STOP.clear()  # the later tests' nodes run while running() is True
+        for sig, handler in before.items():
+            signal.signal(sig, handler)

@@ -33,6 +33,7 @@ from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
 from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.plant import ArmPlant
 from robust_adaptive_control.dynamics.plant import JointPlant
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
@@ -447,10 +448,15 @@ def test_out_of_range_rate_fails_at_start_up(make_node):
 
 
 def test_configuration_helpers():
-    assert simulator_node.passive_mask([3], 3) == (False, False, True)
-    assert simulator_node.passive_mask((False, True, False), 3) == (False, True, False)
+    assert passive_mask([3], 3) == (False, False, True)
+    assert passive_mask((False, True, False), 3) == (False, True, False)
     with pytest.raises(ValueError, match='bool mask or a list of joint numbers'):
-        simulator_node.passive_mask(['3'], 3)
+        passive_mask(['3'], 3)
+    assert passive_mask([], 3) == (False, False, False)  # no passive joint numbers
+    with pytest.raises(ValueError, match='names joint 4; joints are 1..3'):
+        passive_mask([1, 4], 3)
+    with pytest.raises(ValueError, match='has 2 flags'):
+        passive_mask([True, False], 3)
     values = {row.name: row.default for row in simulator_node.parameter_table()}
     config = SimulatorConfig.from_parameters(values)
     assert config.dt == 1e-3 and config.hold_steps == 100 and config.d_max is None

@@ -31,6 +31,7 @@ from robust_adaptive_control.analysis.plots import plot_bag
 from robust_adaptive_control.analysis.plots import plot_comparison
 from robust_adaptive_control.dynamics.planar_arm import default_arm
 from robust_adaptive_control.dynamics.planar_arm import NOMINAL_PATTERNS
+from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.recording.errors import BagError
 import yaml
@@ -89,17 +90,6 @@ def _ros_parameters(data: Any) -> dict[str, Any]:
     return _flatten(data)
 
 
-def _passive(value: Any, n: int) -> tuple[bool, ...]:
-    """``arm.passive_joints``: a bool mask of n values, or 1-based passive joint numbers."""
-    items = tuple(value)
-    if len(items) == n and all(isinstance(v, bool) for v in items):
-        return items
-    if all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= n for v in items):
-        return tuple(i + 1 in items for i in range(n))
-    raise ValueError(f'arm.passive_joints must be {n} booleans or joint numbers 1..{n} '
-                     f'(got {list(items)})')
-
-
 def load_arm_yaml(path: str | os.PathLike) -> PlanarArmParams:
     """
     Arm data from a YAML file: a simulator params file (``config/simulator.yaml`` layout).
@@ -124,7 +114,7 @@ def load_arm_yaml(path: str | os.PathLike) -> PlanarArmParams:
     fields = {name: getattr(base, name) for name in ARM_KEYS.values()}
     fields.update(given)
     n = len(fields['lengths'])
-    fields['passive'] = _passive(fields['passive'], n)
+    fields['passive'] = passive_mask(fields['passive'], n)
     if 'friction' not in given and len(fields['friction']) != n:
         fields['friction'] = (0.0,) * n
     return PlanarArmParams(**fields)

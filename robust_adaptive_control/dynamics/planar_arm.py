@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import replace
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -130,6 +131,33 @@ class PlanarArmParams:
     def with_passive(self, passive: Sequence[bool]) -> PlanarArmParams:
         """Return a copy with another active/passive split (validated again)."""
         return replace(self, passive=tuple(bool(p) for p in passive))
+
+
+def passive_mask(value: Sequence[Any], n: int) -> tuple[bool, ...]:
+    """
+    Read ``arm.passive_joints``: a bool mask of n values, or 1-based numbers of passive joints.
+
+    :param value: the parameter value (an empty list: no passive joint).
+    :param n: number of joints.
+    :return: one bool per joint, True where the joint is passive.
+    :raises ValueError: neither form, a mask of the wrong length, or a joint number out of range.
+    """
+    items = tuple(value)
+    if not items:  # no passive joint numbers: fully actuated
+        return (False,) * n
+    if all(isinstance(v, bool) for v in items):
+        if len(items) != n:
+            raise ValueError(
+                f'arm.passive_joints has {len(items)} flags; give one per joint ({n}) or a list '
+                f'of passive joint numbers')
+        return items
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+        for v in items:
+            if not 1 <= v <= n:
+                raise ValueError(f'arm.passive_joints names joint {v}; joints are 1..{n}')
+        return tuple(i + 1 in items for i in range(n))
+    raise ValueError(
+        f'arm.passive_joints must be a bool mask or a list of joint numbers (got {items!r})')
 
 
 def default_arm() -> PlanarArmParams:

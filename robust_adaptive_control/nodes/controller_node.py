@@ -47,6 +47,7 @@ from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.pd import PdJointGains
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes.conversions import FAILED_JOINTS_KEY
 from robust_adaptive_control.nodes.conversions import fill_float64_array
@@ -65,7 +66,6 @@ from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_
 from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state
 from robust_adaptive_control.nodes.reference_conversions import serialized_joint_state_effort
 from robust_adaptive_control.nodes.reference_conversions import serialized_trajectory_to_window
-from robust_adaptive_control.nodes.simulator_node import passive_mask
 from robust_adaptive_control.planning.reference_stream import Coverage
 from robust_adaptive_control.planning.reference_stream import ReferenceBuffer
 from sensor_msgs.msg import JointState
@@ -848,7 +848,8 @@ def main(args: list[str] | None = None) -> int:
     :param args: command line (``--ros-args -p law:=mrac ...``); default ``sys.argv``.
     :return: 0 on a clean stop, 1 when the parameters are invalid.
     """
-    return run_node(ControllerNode, args, executor_factory=EventsExecutor, spin=spin_frozen)
+    return run_node(ControllerNode, args, executor_factory=EventsExecutor, spin=spin_frozen,
+                    restore_signals=False)
 
 
 if __name__ == '__main__':

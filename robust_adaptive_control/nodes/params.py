@@ -200,7 +200,8 @@ def _request_stop(signum: int, frame: Any) -> None:
 
 def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
          executor_factory: Callable[[], Executor] = SingleThreadedExecutor,
-         spin: Callable[[NodeT, Executor], None] = spin_forever) -> int:
+         spin: Callable[[NodeT, Executor], None] = spin_forever,
+         restore_signals: bool = True) -> int:
     """
     Run a node: the Jazzy ``main()`` of STYLE.md 1.6, with a clean shutdown on Ctrl-C or SIGTERM.
 
@@ -215,6 +216,11 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
     :param args: command line (``None``: ``sys.argv``), ``--ros-args`` included.
     :param executor_factory: builds the executor, e.g. ``rclpy.experimental.EventsExecutor``.
     :param spin: runs ``(node, executor)`` until shutdown; default :func:`spin_forever`.
+    :param restore_signals: put the previous SIGINT/SIGTERM handlers back before returning (for
+        a caller that goes on); a process entry point passes False, so that a second signal
+        while the interpreter exits (``ros2 launch`` forwards the terminal's Ctrl-C, which the
+        process group already got) still only sets the flag instead of ending the process with
+        a ``KeyboardInterrupt``.
     :return: exit status: 0, or 1 when the node refused its parameters at start-up.
     """
     _STOP.clear()
@@ -236,6 +242,7 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if restore_signals:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return 0

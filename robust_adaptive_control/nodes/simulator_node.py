@@ -42,6 +42,7 @@ from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
 from robust_adaptive_control.dynamics.planar_arm import default_arm
+from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.dynamics.plant import ArmPlant
 from robust_adaptive_control.dynamics.plant import JointPlant
@@ -203,31 +204,6 @@ def _choice(values: Mapping[str, Any], name: str, choices: Sequence[str]) -> str
     if value not in choices:
         raise ValueError(f'{name} must be one of {", ".join(choices)} (got {value!r})')
     return value
-
-
-def passive_mask(value: Sequence[Any], n: int) -> tuple[bool, ...]:
-    """
-    Read ``arm.passive_joints``: a bool mask of n values, or 1-based numbers of passive joints.
-
-    :param value: the parameter value.
-    :param n: number of joints.
-    :return: one bool per joint, True where the joint is passive.
-    :raises ValueError: neither form, a mask of the wrong length, or a joint number out of range.
-    """
-    items = tuple(value)
-    if items and all(isinstance(v, bool) for v in items):
-        if len(items) != n:
-            raise ValueError(
-                f'arm.passive_joints has {len(items)} flags; give one per joint ({n}) or a list '
-                f'of passive joint numbers')
-        return items
-    if items and all(isinstance(v, int) and not isinstance(v, bool) for v in items):
-        for v in items:
-            if not 1 <= v <= n:
-                raise ValueError(f'arm.passive_joints names joint {v}; joints are 1..{n}')
-        return tuple(i + 1 in items for i in range(n))
-    raise ValueError(
-        f'arm.passive_joints must be a bool mask or a list of joint numbers (got {items!r})')
 
 
 def _names(names: Sequence[str], n: int, what: str) -> tuple[str, ...]:
@@ -952,7 +928,7 @@ class SimulatorNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run robust_adaptive_control simulator``."""
     return params.main(SimulatorNode, args, executor_factory=EventsExecutor,
-                       spin=SimulatorNode.run)
+                       spin=SimulatorNode.run, restore_signals=False)
 
 
 if __name__ == '__main__':

@@ -638,7 +638,7 @@ def spin_until_done(node: TrajectoryNode, executor: Executor, period: float = 0.
 
 def main(args: list[str] | None = None) -> int:
     """Run the trajectory node until Ctrl-C (or the reference ends, with exit_when_done)."""
-    return params.main(TrajectoryNode, args, spin=spin_until_done)
+    return params.main(TrajectoryNode, args, spin=spin_until_done, restore_signals=False)
 
 
 if __name__ == '__main__':

@@ -83,8 +83,9 @@ class Probe(Node):
         self.create_subscription(JointState, 'controller/state', self.states.append, STATE_QOS)
         self.create_subscription(DiagnosticArray, 'diagnostics', self.diagnostics.append, 10)
 
-    def state(self, k, q, qd, names=ARM_NAMES):
-        msg = JointState(name=list(names), position=list(q), velocity=list(qd))
+    def state(self, k, q, qd, names=ARM_NAMES, effort=()):
+        msg = JointState(name=list(names), position=list(q), velocity=list(qd),
+                         effort=list(effort))
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
         self.state_pub.publish(msg)
         return msg
@@ -122,12 +123,12 @@ class Rig:
         self.spin(self.executor, lambda: buffer.span is not None and buffer.span[1] == end,
                   message='the controller never buffered the reference')
 
-    def answer(self, k, q, qd, names=ARM_NAMES):
+    def answer(self, k, q, qd, names=ARM_NAMES, effort=()):
         """Publish the state of step k (resending like a lockstep simulator) until answered."""
         count = len(self.probe.commands)
         deadline = time.monotonic() + 10.0
         while len(self.probe.commands) == count:
-            self.probe.state(k, q, qd, names)
+            self.probe.state(k, q, qd, names, effort)
             resend = time.monotonic() + 0.2
             while len(self.probe.commands) == count and time.monotonic() < resend:
                 self.executor.spin_once(timeout_sec=0.01)
@@ -502,21 +503,6 @@ def failover_mirror():
                     estimates=(0.0,) * 5)
 
 
-def answer_with_effort(r, k, q, qd, effort):
-    count = len(r.probe.commands)
-    deadline = time.monotonic() + 10.0
-    while len(r.probe.commands) == count:
-        msg = JointState(name=ARM_NAMES, position=list(q), velocity=list(qd),
-                         effort=list(effort))
-        msg.header.stamp.sec, msg.header.stamp.nanosec = 0, k * 1_000_000
-        r.probe.state_pub.publish(msg)
-        resend = time.monotonic() + 0.2
-        while len(r.probe.commands) == count and time.monotonic() < resend:
-            r.executor.spin_once(timeout_sec=0.01)
-        assert time.monotonic() < deadline, f'state {k} was never answered'
-    return r.probe.commands[-1]
-
-
 def test_failover_detects_a_failure_from_the_applied_effort(rig, make_node):
     watcher = make_node(StatusProbe)
     r = rig(**FULL)
@@ -531,7 +517,7 @@ def test_failover_detects_a_failure_from_the_applied_effort(rig, make_node):
         q, qd = arm_state(k)
         # Joint 3's actuator fails over the step 3 -> 4: from state 4 on it reports 0 applied.
         effort = (last[0], last[1], last[2] if k < 4 else 0.0)
-        command = answer_with_effort(r, k, q, qd, effort)
+        command = r.answer(k, q, qd, effort=effort)
         want = mirror.step(stamp_seconds(k), q, qd, reference, effort=effort)
         assert_allclose(command, want.command, rtol=0.0, atol=1e-12)
         last = command

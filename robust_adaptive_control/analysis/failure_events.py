@@ -71,14 +71,21 @@ def _names(value: str) -> list[str]:
     return [name.strip() for name in value.split(',') if name.strip()]
 
 
-def _seconds(text: str | None, what: str, warnings: _Warnings) -> float | None:
-    """Read a time (s) from its text; None (with a warning) when it is not a finite number."""
+def _number(text: str | None) -> float | None:
+    """Read a number from a status value: None when blank, NaN when it is not a number."""
     if text is None or not text.strip():
         return None
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        value = math.nan
+        return math.nan
+
+
+def _seconds(text: str | None, what: str, warnings: _Warnings) -> float | None:
+    """Read a time (s) from its text; None (with a warning) when it is not a finite number."""
+    value = _number(text)
+    if value is None:
+        return None
     if not math.isfinite(value):
         warnings.add(f'{what} {text!r} is not a time in seconds; ignored')
         return None
@@ -147,12 +154,9 @@ def status_events(rows: Sequence[Mapping[str, str]], joint_names: Sequence[str],
 
 
 def _steps(text: str | None, warnings: _Warnings) -> int | None:
-    if text is None or not text.strip():
+    value = _number(text)
+    if value is None:
         return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
     if not (math.isfinite(value) and value >= 0 and value == int(value)):
         warnings.add(f'{FAILURES_TOPIC} detection_latency_steps {text!r} is not a step '
                      'count; ignored')

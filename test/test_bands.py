@@ -118,7 +118,7 @@ def test_band_text_forms():
 
 def test_every_band_names_a_known_scenario_and_metric():
     known_scenarios = set(scenario_names())
-    arm_keys = set(ARM_KEYS) | set(bands.SUPPLEMENTARY_ARM_KEYS)
+    arm_keys = set(ARM_KEYS) | set(bands.SUPPLEMENTARY_ARM_KEYS) | set(bands.FAILURE_KEYS)
     mrac_keys = set(MRAC_KEYS) | set(bands.SUPPLEMENTARY_MRAC_KEYS)
     for band in bands.all_bands():
         for scenario, expr in ((band.scenario, band.metric),
@@ -310,3 +310,17 @@ def test_mrac_supplementary_without_gains_reports_none():
     out = bands.mrac_supplementary(SimpleNamespace(model='joint', t=t, signals=signals))
     assert out['gains_abs_max'] is None
     assert out['error_peak_time'] == 1.0
+
+
+def test_failure_keys_come_from_the_failure_runs_only():
+    from robust_adaptive_control.scenarios import run_scenario
+
+    log = run_scenario('arm_failure_joint3_notified', duration=3.0)
+    values = bands.supplementary_metrics(log)
+    assert set(bands.FAILURE_KEYS) <= set(values)
+    assert values['detection_delay'] == 0.0 and values['passive_torque_max'] == 0.0
+    healthy = bands.supplementary_metrics(run_scenario('arm_default', duration=0.5))
+    assert not set(bands.FAILURE_KEYS) & set(healthy)
+    results = bands.evaluate_bands({'arm_failure_joint3_notified': values})
+    assert {r.band.quantity for r in results} >= {'detection_delay', 'passive_torque_max'}
+    assert bands.failures(results) == []

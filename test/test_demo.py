@@ -510,6 +510,10 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     assert np.all(log.command[switched & log.answered, 2] == 0.0)
     assert np.all(log.signals['failed_joint_2'][switched & log.answered] == 1.0)
     assert np.all(log.signals['failed_joint_2'][~switched & log.answered] == 0.0)
+    # The demo judged the run against its headless twin's failure bands (analysis/bands.py).
+    assert {row['quantity'] for row in run.record['bands']} >= {
+        'error_max_after_failure', 'recovery_time_1cm', 'passive_torque_max'}
+    assert all(row['passed'] for row in run.record['bands']), run.record['bands']
     # The bag shows the failure (simulator status) and the switch (controller failures).
     assert run.record['published_and_recorded']['/controller/failures']['recorded'] >= 2
     assert run.record['published_and_recorded']['/simulator/status']['recorded'] >= 2
@@ -540,6 +544,7 @@ def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
     trajectory_log = (run.output / 'logs' / 'trajectory.log').read_text()
     assert 'after joint 2 failed' in trajectory_log and 'braking' in trajectory_log
     assert failure['decision_action'] == 'brake'
+    assert run.record['bands'] and all(row['passed'] for row in run.record['bands'])
     assert failure['decision_reason'].startswith('after joint 2 failed, the circle is already')
     controller_log = (run.output / 'logs' / 'controller.log').read_text()
     assert 'braking: no Cartesian task is safe' in controller_log

@@ -29,6 +29,7 @@ import re
 from typing import Any
 
 import numpy as np
+from robust_adaptive_control.control.failover import failure_metrics
 
 Limits = float | tuple[float, float]
 
@@ -41,6 +42,11 @@ SUPPLEMENTARY_MRAC_KEYS = ('error_max_overall', 'error_peak_time', 'model_amplit
                            'model_rate_amplitude', 'gains_abs_max')
 """MRAC: max |e| over the whole run (rad) and its time (s); max |thm| (rad) and |thm'|
 (rad/s); max |k_i| over the run (-)."""
+
+FAILURE_KEYS = ('detection_delay', 'error_max_after_failure', 'recovery_time_1cm',
+                'passive_torque_max', 'torque_peak_after_switch', 'theta_hat_jump')
+"""Actuator-failure runs (issue 7): the keys of :func:`.failover.failure_metrics` the bands
+check (for a bag: its ``actuator_failure`` section, same keys)."""
 
 _S5 = 'spec 5'
 _ARM_ROBUST = [
@@ -55,6 +61,15 @@ _MRAC_ROBUST = [
     ('error_rms_after_20s', '<', 0.2, _S5),
     ('input_peak', '<', 2.0, _S5),
     ('gains_abs_max', '<', 10.0, 'ours (spec 5 "bounded")'),
+]
+
+_I7 = 'issue 7'
+_FAILURE_TRACKING = [
+    ('error_max_after_failure', '<', 0.005, f'ours ({_I7}: the tip error stays bounded)'),
+    ('recovery_time_1cm', '<=', 0.1, f'ours ({_I7}: back below the 1 cm band of spec 5)'),
+    ('passive_torque_max', '<=', 0.0, f'{_I7} (the failed joint gets no torque at all)'),
+    ('max(torque_peak_after_switch)', '<', 10.0, f'{_I7} (no spike beyond the 10 N m limits)'),
+    ('theta_hat_jump', '<', 1e-3, f'ours ({_I7}: the estimates are kept across the switch)'),
 ]
 
 BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
@@ -94,6 +109,18 @@ BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
         ('settle_time_1cm', '<=', 0.6, 'ours (the default-run bands)'),
         ('error_rms_after_2s', '<', 0.002, 'ours (the default-run bands)'),
         ('error_max_after_2s', '<', 0.003, 'ours (the default-run bands)'),
+    ],
+    'arm_failure_joint3': [
+        ('detection_delay', '<=', 0.06, f'ours ({_I7}: from the effort, 50 ms measured while '
+         'joint 3 carries 0.02 N m)'),
+    ] + _FAILURE_TRACKING,
+    'arm_failure_joint3_notified': [
+        ('detection_delay', '<=', 0.005, f'ours ({_I7}: notified; 0 headless, a step or two '
+         'over DDS)'),
+    ] + _FAILURE_TRACKING,
+    'arm_failure_joint2': [
+        ('passive_torque_max', '<=', 0.0, f'{_I7} (the failed joint gets no torque at all)'),
+        ('max(torque_peak_after_switch)', '<', 1.0, f"ours ({_I7}: braking, tau = -0.1 q')"),
     ],
     'mrac_default': [
         ('model_amplitude', 'in', (2.95, 3.03), _S5 + ' ("about 2.99 rad")'),
@@ -399,6 +426,25 @@ def mrac_supplementary(log: Any) -> dict[str, Any]:
     }
 
 
+def failure_supplementary(log: Any) -> dict[str, Any]:
+    """
+    Compute the :data:`FAILURE_KEYS` of a headless run with an actuator failure.
+
+    :param log: a :class:`~robust_adaptive_control.scenarios.RunLog` whose ``events`` name the
+        failure (``failure_time``, ``failed_joint``); a bag's log carries them in its metrics'
+        ``actuator_failure`` section instead.
+    :return: ``{key: value}``, empty without a failure or for a bag's log.
+    """
+    events = getattr(log, 'events', None) or {}
+    applied = getattr(log, 'applied', None)
+    if events.get('failure_time') is None or not isinstance(applied, np.ndarray):
+        return {}
+    values = failure_metrics(log, events['failure_time'], events['failed_joint'])
+    return {key: values[key] for key in FAILURE_KEYS}
+
+
 def supplementary_metrics(log: Any) -> dict[str, Any]:
-    """:func:`arm_supplementary` or :func:`mrac_supplementary`, by the log's model."""
-    return arm_supplementary(log) if log.model == 'arm' else mrac_supplementary(log)
+    """Return :func:`arm_supplementary` and :func:`failure_supplementary`, or the MRAC's."""
+    if log.model == 'arm':
+        return {**arm_supplementary(log), **failure_supplementary(log)}
+    return mrac_supplementary(log)

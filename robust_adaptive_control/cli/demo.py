@@ -861,7 +861,7 @@ def band_results(options: DemoOptions, log: Any, metrics: Mapping[str, Any]) -> 
     """Check the headless twin's acceptance bands, for runs of the scenario's own length."""
     if options.duration != options.scenario.duration:
         return []
-    values = {**metrics, **supplementary_metrics(log)}
+    values = {**metrics, **supplementary_metrics(log), **(metrics.get('actuator_failure') or {})}
     return evaluate_bands({options.scenario.headless: values})
 
 

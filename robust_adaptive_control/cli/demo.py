@@ -905,7 +905,9 @@ def print_report(options: DemoOptions, setup: Mapping[str, Any], result: RunResu
     print(format_counts(table))
     if bands:
         print()
-        print(f'acceptance bands of {options.scenario.headless} (CONTROL_SPEC.md section 5):')
+        where = ('issue 7, analysis/bands.py' if options.scenario.name.startswith('arm_failure')
+                 else 'CONTROL_SPEC.md section 5')
+        print(f'acceptance bands of {options.scenario.headless} ({where}):')
         print(text_table(bands), end='')
 
 

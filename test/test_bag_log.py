@@ -633,3 +633,30 @@ def test_the_planner_decision_comes_from_the_trajectory_diagnostics(tmp_path):
     assert log.events['decision_reason'] == 'after joint 3 failed: continue'
     section = bag_log.bag_metrics(log)['actuator_failure']
     assert section['decision_action'] == 'continue'
+
+
+def test_late_commands_pair_with_their_step_by_value(short_arm_run, tmp_path):
+    # Every command logged 1.5 steps after its state (the recorder got the next state first, as
+    # in a loaded realtime run): by log order each would answer the next step. The values equal
+    # the unclipped command the controller logged for its own step, so the pairing is exact.
+    run = short_arm_run
+    late = write_run_bag(tmp_path / 'late', run, latency=lambda k: 1_500_000)
+    log = bag_log.read_bag_log(late)
+    assert_allclose(log.command, run.command, rtol=0, atol=0)
+    got = bag_log.bag_metrics(log)
+    assert got['dropped_messages'] == 0 and got['missed_steps'] == 0
+    # Without controller/state nothing tells the step: log order, one step off.
+    blind = bag_log.read_bag_log(write_run_bag(tmp_path / 'blind', run, controller_state=False,
+                                               latency=lambda k: 1_500_000))
+    assert_allclose(blind.command[2:], run.command[1:-1], rtol=0, atol=0)
+
+
+def test_exact_pairing_skips_saturated_and_ambiguous_values():
+    raw = bag_log._Collected()
+    names = ('saturated', 'tau_raw_0', 'tau_raw_1')
+    raw.signals[names] = bag_log._Stream(log_ns=[1, 2, 3, 4], stamp_ns=[10, 20, 30, 40],
+                                         rows=[(0.0, 1.0, 2.0), (1.0, 5.0, 5.0),
+                                               (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)])
+    raw.commands.rows = [(1.0, 2.0), (4.0, 4.0), (0.0, 0.0), (9.0, 9.0)]
+    # (4, 4): the saturated step's clip of (5, 5) - unknown; (0, 0) at two stamps - ambiguous.
+    assert bag_log.exact_command_stamps(raw).tolist() == [10, -1, -1, -1]

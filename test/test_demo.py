@@ -56,8 +56,8 @@ LOCKSTEP = {'arm_cartesian': (), 'arm_pd': (), 'joint_mrac': ('--duration', str(
             'joint_pd': ('--duration', str(MRAC_WINDOW))}
 DEMO_TIMEOUT = 300.0  # s for one run (a lockstep 25 s window takes about 30 s here)
 # Bag against headless metrics. Measured: arm 4e-11 relative / 2e-10 absolute (the torque
-# peak); joint 3e-16, once 1.1e-8 / 1.4e-8 (the MRAC input peak: analyze paired a command with
-# the neighbouring state, as it pairs by the recorder's log order; docs/demo.md).
+# peak); joint 3e-16, once 1.1e-8 / 1.4e-8 (the MRAC input peak, when analyze still paired
+# commands by the recorder's log order; they are now paired by value, docs/demo.md).
 # Bag metrics against the headless run: states agree to ~1e-12, but a peak or an RMS can pick
 # up the last answered step differently; 1e-5 relative is what that leaves (measured 1.5e-6).
 RTOL, ATOL = 1e-5, 1e-9

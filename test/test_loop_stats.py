@@ -167,3 +167,15 @@ def test_answer_recorded_on_one_topic_only_is_a_dropped_message_not_a_missed_ste
     assert stats.missed_steps == 1
     # Latency comes from the controller state when it was recorded.
     assert stats.latency_max == pytest.approx((100_000 + 999) / ls.NS, abs=1e-15)
+
+
+def test_known_command_stamps_override_the_log_order():
+    states, logs = [0, MS, 2 * MS], [10, 1_010, 2_010]
+    commands = [1_500, 2_500, 5]  # the first two logged after the next state; one before any
+    stamps, command_logs = ls.pair_by_order(states, logs, commands)
+    assert stamps.tolist() == [MS, 2 * MS] and command_logs.tolist() == [1_500, 2_500]
+    stamps, command_logs = ls.pair_by_order(states, logs, commands, [0, MS, 2 * MS])
+    assert stamps.tolist() == [2 * MS, 0, MS] and command_logs.tolist() == [5, 1_500, 2_500]
+    # Only the second known (it answered step 1): the others by log order, the early one dropped.
+    stamps, _ = ls.pair_by_order(states, logs, commands, [-1, MS, -1])
+    assert stamps.tolist() == [MS, MS]

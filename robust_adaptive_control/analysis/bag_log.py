@@ -12,9 +12,11 @@ code. :func:`bag_metrics` adds what only a bag has: the loop statistics of
 
 Alignment rules (per step k, stamp t_k):
 
-- ``command``: the ``effort_commands`` message paired with the step by log-time order (the
-  newest state received before it); a step without one holds the previous command, as the
-  simulator does (zeros before the first).
+- ``command``: the ``effort_commands`` message answering the step: where its values equal the
+  unclipped command that ``controller/state`` logged for exactly one unsaturated step, that
+  step (:func:`exact_command_stamps`); else by log-time order (the newest state received
+  before it). A step without one holds the previous command, as the simulator does (zeros
+  before the first).
 - ``signals``: the ``controller/state`` values (``name`` = signal, ``position`` = value) of the
   message stamped t_k; NaN where none was recorded.
 - reference: the ``reference`` windows merged in log order into a
@@ -383,6 +385,7 @@ class _Collected:
     status: _Stream = field(default_factory=_Stream)
     failures: _Stream = field(default_factory=_Stream)
     planner: _Stream = field(default_factory=_Stream)
+    command_stamps: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     parse_states: JointStateParser = field(default_factory=JointStateParser)
     parse_signals: JointStateParser = field(default_factory=JointStateParser)
 
@@ -475,6 +478,7 @@ def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collec
             by_topic[topic](out, item.log_time_ns, item.data)
     except (struct.error, UnicodeDecodeError, IndexError) as err:
         raise BagError(f'a {topic} message is malformed ({err})') from err
+    out.command_stamps = exact_command_stamps(out)
     return out
 
 
@@ -746,6 +750,37 @@ def _signals(raw: _Collected, row_stamps: IntArray) -> tuple[dict[str, Array], A
     return signals, answered
 
 
+RAW_COMMAND_PREFIXES = ('tau_raw_', 'u_raw')
+"""Signals holding a law's command before saturation (every law of the registry logs them)."""
+
+
+def exact_command_stamps(raw: _Collected) -> IntArray:
+    """
+    Find the stamp each ``effort_commands`` message answers, where its values tell it exactly.
+
+    A law's command equals its unclipped command (``tau_raw_<j>`` / ``u_raw`` of
+    ``controller/state``) bit for bit in every step it did not saturate, so a command whose
+    values are those of exactly one unsaturated step answers that step. Saturated steps, values
+    shared by several steps (an arm at rest), zero-effort commands of the safety rules and runs
+    without ``controller/state`` give -1 (the caller pairs those by log-time order).
+
+    :param raw: the collected messages.
+    :return: shape (C,), in the order of the recorded commands.
+    """
+    known: dict[tuple[float, ...], int] = {}
+    for names, stream in raw.signals.items():
+        columns = [i for i, name in enumerate(names) if name.startswith(RAW_COMMAND_PREFIXES)]
+        if not columns or 'saturated' not in names:
+            continue
+        saturated = names.index('saturated')
+        for stamp, row in zip(stream.stamp_ns, stream.rows, strict=True):
+            if row[saturated] != 0.0:
+                continue
+            key = tuple(row[i] for i in columns)
+            known[key] = stamp if known.get(key, stamp) == stamp else -1
+    return np.array([known.get(tuple(row), -1) for row in raw.commands.rows], dtype=np.int64)
+
+
 def _commands(raw: _Collected, stamps: IntArray, logs: IntArray, row_stamps: IntArray,
               width: int) -> tuple[Array, NDArray[np.bool_]]:
     if not raw.commands.rows:
@@ -756,6 +791,8 @@ def _commands(raw: _Collected, stamps: IntArray, logs: IntArray, row_stamps: Int
                        'one fixed length')
     values = np.asarray(raw.commands.rows, dtype=float)
     answered, paired = command_steps(stamps, logs, raw.commands.log_ns)
+    exact = raw.command_stamps >= 0
+    answered, paired = np.where(exact, raw.command_stamps, answered), paired | exact
     command = first_per_stamp(row_stamps, answered[paired], values[paired])
     known = np.all(np.isfinite(command), axis=1)
     return hold_last(command), known
@@ -944,7 +981,8 @@ def _loop(raw: _Collected, stamps: IntArray, logs: IntArray, roles: Mapping[str,
     commands = None if roles['effort_commands'] is None else raw.commands.log_ns
     try:
         return loop_stats(stamps, logs, command_log_ns=commands, answer_stamp_ns=answer_stamps,
-                          answer_log_ns=answer_logs, bag_end_ns=end_ns)
+                          answer_log_ns=answer_logs, bag_end_ns=end_ns,
+                          command_stamp_ns=raw.command_stamps if commands is not None else None)
     except ValueError as err:
         raise BagError(f'no loop statistics: {err}') from err
 

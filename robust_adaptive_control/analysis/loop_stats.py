@@ -18,8 +18,10 @@ answer, minus the (equal) recorder-side delays. Definitions:
   ``round(stamp / dt)`` across it; the value is the median over full windows (or the mean rate
   over the whole log when it is shorter than one window).
 - answers: a ``controller/state`` message answers the step its stamp names; an
-  ``effort_commands`` message (no stamp) answers the step of the newest ``joint_states``
-  received before it (pairing by log-time order).
+  ``effort_commands`` message (no stamp) answers the step the caller says it answers where that
+  is known exactly (``command_stamp_ns``: the bag analysis matches the command's values with
+  the unclipped command the controller logged for a step), else the step of the newest
+  ``joint_states`` received before it (pairing by log-time order).
 - latency: answer log time minus the receipt of the step it answers, from the
   ``controller/state`` answers, or from the commands when that topic was not recorded.
 - ``missed_steps``: steps answered by neither topic, except the newest one when the bag ends
@@ -175,19 +177,29 @@ def command_steps(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike,
 
 
 def pair_by_order(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike,
-                  command_log_ns: ArrayLike) -> tuple[IntArray, IntArray]:
+                  command_log_ns: ArrayLike,
+                  known_stamp_ns: ArrayLike | None = None) -> tuple[IntArray, IntArray]:
     """
     Pair commands with the steps they answer (see :func:`command_steps`).
 
     :param state_stamp_ns: ``joint_states`` stamps (ns), shape (N,).
     :param state_log_ns: their log times (ns), shape (N,).
     :param command_log_ns: ``effort_commands`` log times (ns), shape (C,).
+    :param known_stamp_ns: per command (same order), the stamp it answers where known exactly,
+        negative where not (those are paired by log-time order); None: none known.
     :return: answered stamps (ns) and the commands' log times (ns), in log-time order, shapes
-        (A,); commands received before any state are left out (A <= C).
+        (A,); commands received before any state, and not known, are left out (A <= C).
     """
-    command_log_ns = np.sort(_int_array(command_log_ns))
-    stamps, paired = command_steps(state_stamp_ns, state_log_ns, command_log_ns)
-    return stamps[paired], command_log_ns[paired]
+    command_log_ns = _int_array(command_log_ns)
+    order = np.argsort(command_log_ns, kind='stable')
+    logs = command_log_ns[order]
+    stamps, paired = command_steps(state_stamp_ns, state_log_ns, logs)
+    if known_stamp_ns is not None:
+        known = _int_array(known_stamp_ns)[order]
+        exact = known >= 0
+        stamps = np.where(exact, known, stamps)
+        paired = paired | exact
+    return stamps[paired], logs[paired]
 
 
 def answer_latencies(stamps: IntArray, receipts: IntArray, answer_stamp_ns: ArrayLike,
@@ -290,7 +302,8 @@ def loop_stats(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike, *,
                command_log_ns: ArrayLike | None = None, answer_stamp_ns: ArrayLike | None = None,
                answer_log_ns: ArrayLike | None = None, step_ns: int | None = None,
                bag_end_ns: int | None = None, published: Mapping[str, int] | None = None,
-               recorded: Mapping[str, int] | None = None) -> LoopStats:
+               recorded: Mapping[str, int] | None = None,
+               command_stamp_ns: ArrayLike | None = None) -> LoopStats:
     """
     All loop statistics of a run (definitions in the module docstring).
 
@@ -304,6 +317,8 @@ def loop_stats(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike, *,
     :param bag_end_ns: log time of the bag's last message (ns); default the newest log time seen.
     :param published: per-topic published counts where known (else no such term).
     :param recorded: per-topic recorded counts, with ``published``.
+    :param command_stamp_ns: per command (the order of ``command_log_ns``), the stamp it
+        answers where known exactly, negative where not (see :func:`pair_by_order`).
     :return: the statistics.
     """
     stamps, receipts = first_receipts(state_stamp_ns, state_log_ns)
@@ -312,7 +327,7 @@ def loop_stats(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike, *,
     step_ns = infer_step_ns(stamps) if step_ns is None else int(step_ns)
     empty = np.zeros(0, dtype=np.int64)
     cmd_stamps, cmd_logs = (empty, empty) if command_log_ns is None else pair_by_order(
-        state_stamp_ns, state_log_ns, command_log_ns)
+        state_stamp_ns, state_log_ns, command_log_ns, command_stamp_ns)
     if answer_stamp_ns is None:
         latencies = answer_latencies(stamps, receipts, cmd_stamps, cmd_logs)
         answered, one_sided, answer_logs = cmd_stamps, 0, cmd_logs

@@ -201,12 +201,18 @@ class FailureDetector:
         if len(working) >= 2 and all(applied[self.actuated[i]] == 0.0 for i in working):
             return ()
         s = self.settings
-        candidates = (commanded, *earlier[:s.history - 1])
+        candidates = None
         out = []
         for i in working:
-            command = self._applied_command(i, working, candidates, applied)
-            if command is None:
-                continue
+            command = commanded
+            if _deviation(commanded[i], applied[self.actuated[i]], s) > 1.0 and earlier:
+                # Not the newest command: find the one the plant applied (only then: a healthy
+                # step in time never builds the candidates).
+                if candidates is None:
+                    candidates = (commanded, *earlier[:s.history - 1])
+                command = self._applied_command(i, working, candidates, applied)
+                if command is None:
+                    continue
             c = abs(command[i])
             if c <= s.min_effort:
                 continue

@@ -722,3 +722,23 @@ def test_invalid_failure_settings_fail_at_start_up(make_node, overrides, match):
         make_node(SimulatorNode, parameter_overrides=[
             Parameter(name, value=value) for name, value in overrides.items()])
     assert match in str(err.value)
+
+
+@pytest.mark.ros
+def test_lockstep_tells_a_late_clock_subscriber_the_current_time(make_node, executor, spin):
+    # The loop waits (nobody answers state 3); a node that subscribes to /clock only now (its
+    # match came late) must still learn t = 3 ms, or a node on sim time waits forever with it.
+    sim, probe = make_pair(make_node, executor, spin,
+                           {'mode': 'lockstep', 'lockstep.republish_period': 0.02},
+                           arm_command, 3)
+    run_lockstep(executor, spin, probe, 3)
+    published = sim.published['/clock']
+    late = make_node(Node, 'late_clock')
+    got = []
+    late.create_subscription(Clock, '/clock', got.append, 10)
+    spin(executor, lambda: got, 10.0, 'a /clock message for the late subscriber')
+    assert conversions.time_to_ns(got[-1].clock) == 3 * MS
+    assert sim.published['/clock'] == published + 1  # once, not with every re-published state
+    end = time.monotonic() + 0.2
+    spin(executor, lambda: time.monotonic() > end, 5.0)
+    assert sim.published['/clock'] == published + 1

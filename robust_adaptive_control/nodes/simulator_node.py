@@ -555,6 +555,7 @@ class SimulatorNode(Node):
         self._matched_at: float | None = None
         self._wait_reported = time.monotonic()
         self.published = {'joint_states': 0, '/clock': 0, 'end_effector': 0}
+        self._clock_listeners = 0
 
     def _init_messages(self, config: SimulatorConfig) -> None:
         self._state_msg = conversions.joint_state_message(config.joint_names)
@@ -671,13 +672,17 @@ class SimulatorNode(Node):
         self._state_pub.publish(self._state_msg)
         published['joint_states'] += 1
         if self._clock_pub is not None and plant.k % self._clock_steps == 0:
-            self._clock_pub.publish(conversions.fill_clock(self._clock_msg, stamp))
-            published['/clock'] += 1
+            self._publish_clock(stamp)
         if self._tip_pub is not None:
             x, y = self._tip(positions)
             self._tip_pub.publish(conversions.fill_point_stamped(self._tip_msg, stamp, x, y))
             published['end_effector'] += 1
         self._last_publish = time.monotonic()
+
+    def _publish_clock(self, stamp: int) -> None:
+        self._clock_pub.publish(conversions.fill_clock(self._clock_msg, stamp))
+        self.published['/clock'] += 1
+        self._clock_listeners = self._clock_pub.get_subscription_count()
 
     def _republish(self) -> None:
         if not self._ready:
@@ -688,6 +693,12 @@ class SimulatorNode(Node):
         self._state_pub.publish(self._state_msg)
         self.published['joint_states'] += 1
         self.republished += 1
+        # A /clock subscriber that matched after the last /clock (volatile) would stay at the
+        # old time while the loop waits for it (the trajectory node on sim time, which the
+        # controller waits for): tell the newcomers the current time.
+        clock = self._clock_pub
+        if clock is not None and clock.get_subscription_count() > self._clock_listeners:
+            self._publish_clock(round(self._plant.k * self._ns_per_step))
         if self._stalled():
             self.get_logger().warning(
                 f'lockstep: no effort_commands answer to the state at t = {self._plant.t:.6f} s '

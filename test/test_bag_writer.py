@@ -347,10 +347,15 @@ BACKGROUND_DISK_FULL_SCRIPT = DISK_FULL_SCRIPT.replace(
     'writer = BagWriter(sys.argv[1], chunk_size=8192)',
     'from robust_adaptive_control.recording.bag_writer import BackgroundBagWriter\n'
     'writer = BackgroundBagWriter(BagWriter(sys.argv[1], chunk_size=8192), flush_period=0.01)',
-).replace("            writer.write('/s', data, 1_000_000_000 + i)",
-          "            writer.write('/s', data, 1_000_000_000 + i)\n"
-          "            if i % 100 == 0:\n"
-          "                time.sleep(0.01)")
+).replace("        writer.write('/s', data, 1_000_000_000 + i)",
+          "        writer.write('/s', data, 1_000_000_000 + i)\n"
+          "        if i % 100 == 0:\n"
+          "            time.sleep(0.01)\n"
+          # On a loaded machine the writing thread may not have reached the limit while the
+          # loop ran: then close() (the caller too) hands the error over.
+          "    writer.close()")
+assert 'time.sleep(0.01)' in BACKGROUND_DISK_FULL_SCRIPT and 'writer.close()' in (
+    BACKGROUND_DISK_FULL_SCRIPT), 'the script edit no longer matches DISK_FULL_SCRIPT'
 
 
 def test_background_writer_hands_a_disk_full_error_to_the_caller(tmp_path):

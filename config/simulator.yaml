@@ -58,10 +58,18 @@
     # Seed of numpy.random.default_rng, 0 .. 2147483647.
     disturbance.seed: 0
 
-    # Realtime: a command is held at most this long, then the effort is zero (s), 0.001 .. 3600.0.
-    command_timeout: 0.1
+    # Realtime: a command is held at most this long after the state it answers, then
+    # timeout_policy acts (s), 0.001 .. 3600.0.
+    command_timeout: 0.02
+    # Realtime, after command_timeout: brake (damping -timeout_brake_gain q' on the actuated
+    # joints) or zero (no torque, the arm coasts).
+    timeout_policy: brake
+    # Damping of the timeout brake (N m s/rad), > 0.
+    timeout_brake_gain: 2.0
     # Realtime: polled (not slept) part of each period (s), 0.0 .. 1.0; 0.001 = never sleep.
     busy_wait: 0.001
+    # Realtime: CPUs of every thread of the process, e.g. '1' or '0,1'; '' keeps the CPU set.
+    cpu_affinity: ''
     # Realtime: SCHED_FIFO priority of the loop, 0 .. 99 (0: normal scheduler; needs root or an
     # rtprio limit). With a priority, set busy_wait to about 0.0003. Read-only.
     realtime_priority: 0

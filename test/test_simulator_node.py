@@ -100,9 +100,15 @@ class Probe(Node):
         self.status = {kv.key: kv.value for kv in msg.values}
         self.status['level'] = msg.level
 
-    def send(self, values):
-        msg = Float64MultiArray()
-        msg.data = [float(v) for v in values]
+    def send(self, values, answers=None):
+        """Publish a command; ``answers``: the stamp (ns) it answers, tagged as the controller does."""
+        if answers is None:
+            msg = Float64MultiArray()
+            msg.data = [float(v) for v in values]
+        else:
+            msg = conversions.float64_array_message(len(values), tagged=True)
+            conversions.fill_float64_array(msg, [float(v) for v in values])
+            conversions.tag_command(msg, None if answers == 'none' else answers)
         self.publisher.publish(msg)
         self.sent += 1
 
@@ -327,6 +333,10 @@ def test_realtime_publishes_every_step_at_its_stamp(make_node, executor, spin, b
     sim, probe = make_pair(make_node, executor, spin,
                            {'mode': 'realtime', 'busy_wait': busy_wait})
     sim.run(executor, until=lambda: len(probe.states) >= 300)
+    # Each step publishes joint_states, then /clock and end_effector: on a loaded machine the
+    # last ones may still be on their way when the 300th state is in; wait for them.
+    spin(executor, lambda: len(probe.tips) >= 300 and len(probe.clocks) >= 300, 10.0,
+         'every end_effector and /clock message of the 300 steps')
     stamps = [stamp for stamp, *_ in probe.states]
     assert stamps[0] == 0
     assert all(b - a == MS for a, b in zip(stamps, stamps[1:], strict=False))
@@ -369,7 +379,8 @@ def test_realtime_holds_the_last_valid_command_until_the_timeout(make_node, exec
     # Hold = round(command_timeout * rate) = 600 steps; the malformed commands arrive within
     # a few steps, far inside it, and must change nothing.
     sim, probe = make_pair(make_node, executor, spin,
-                           {'mode': 'realtime', 'command_timeout': 0.6})
+                           {'mode': 'realtime', 'command_timeout': 0.6,
+                            'timeout_policy': 'zero'})
     valid = (0.3, -0.2)
     hold = 600
     marks = {}
@@ -417,7 +428,7 @@ def test_invalid_settings_are_refused_through_the_parameter_service(make_node, e
     assert not refused.successful
     assert refused.reason == 'initial positions needs 3 values (got 2)'
     assert 'out of range' in set_one('command_timeout', 0.0).reason
-    assert sim.get_parameter('command_timeout').value == 0.1
+    assert sim.get_parameter('command_timeout').value == 0.02
     assert set_one('command_timeout', 0.25).successful
     assert sim.parameters.config.hold_steps == 250
 
@@ -459,7 +470,7 @@ def test_configuration_helpers():
         passive_mask([True, False], 3)
     values = {row.name: row.default for row in simulator_node.parameter_table()}
     config = SimulatorConfig.from_parameters(values)
-    assert config.dt == 1e-3 and config.hold_steps == 100 and config.d_max is None
+    assert config.dt == 1e-3 and config.hold_steps == 20 and config.d_max is None
     assert config.physics == default_arm()
 
 
@@ -742,3 +753,64 @@ def test_lockstep_tells_a_late_clock_subscriber_the_current_time(make_node, exec
     end = time.monotonic() + 0.2
     spin(executor, lambda: time.monotonic() > end, 5.0)
     assert sim.published['/clock'] == published + 1
+
+
+@pytest.mark.ros
+def test_lockstep_steps_only_on_the_answer_to_its_own_state(make_node, executor, spin):
+    # The tag (layout label answers_ns:<stamp>) names the state a command answers: answers to
+    # another state, or safety zeros that answer none, must not advance the simulation.
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'})
+    spin(executor, lambda: probe.states, 10.0, 'state 0')
+    # One at a time: the command reader keeps only the newest.
+    probe.send((1.0, 1.0), answers=5 * MS)  # a state not published yet
+    spin(executor, lambda: sim.ignored == 1, 10.0, 'the answer to state 5 ignored')
+    probe.send((1.0, 1.0), answers='none')  # a watchdog zero
+    spin(executor, lambda: sim.ignored == 2, 10.0, 'the zero that answers no state ignored')
+    assert set(probe.distinct()) == {0} and sim.stale_answers == 1
+    probe.send((0.5, -0.5), answers=0)
+    spin(executor, lambda: MS in probe.distinct(), 10.0, 'state 1')
+    assert probe.distinct()[MS][2] == (0.5, -0.5, 0.0)
+    probe.send((2.0, 2.0), answers=0)  # a late second answer to state 0
+    spin(executor, lambda: sim.ignored == 3, 10.0, 'the second answer to state 0 ignored')
+    probe.send((0.1, 0.2), answers=MS)
+    spin(executor, lambda: 2 * MS in probe.distinct(), 10.0, 'state 2')
+    assert probe.distinct()[2 * MS][2] == (0.1, 0.2, 0.0)
+    assert sim.stale_answers == 2 and sim.accepted == 2 and sim.ignored == 3
+
+
+@pytest.mark.ros
+def test_realtime_brakes_after_the_timeout_and_measures_the_loop(make_node, executor, spin):
+    # Answers tagged with their state: each one is on time when it answers the state its step
+    # starts from. Then the probe goes quiet: after command_timeout (20 steps from the state
+    # the last answer was for) the brake applies -timeout_brake_gain q' on joints 1 and 2.
+    sim, probe = make_pair(make_node, executor, spin, {
+        'mode': 'realtime', 'arm.initial_velocities': [1.0, -0.5, 0.0],
+        'timeout_brake_gain': 3.0})
+    answered = set()
+
+    def until():
+        if probe.states:
+            stamp = probe.states[-1][0]
+            if stamp not in answered and len(answered) < 100:
+                answered.add(stamp)
+                probe.send((0.0, 0.0), answers=stamp)
+        return len(answered) >= 100 and probe.states[-1][0] > max(answered) + 200 * MS
+
+    sim.run(executor, until=until)
+    last = max(answered) // MS
+    states = {stamp // MS: (qd, tau) for stamp, _, qd, tau in probe.states}
+    # Effort of state k is the torque applied over step k-1 -> k, from the rates of state k-1.
+    brake = [k for k in states if k - 1 >= last + 20 and k - 1 in states]
+    assert len(brake) > 100
+    for k in brake:
+        qd_prev = states[k - 1][0]
+        assert states[k][1] == pytest.approx((-3.0 * qd_prev[0], -3.0 * qd_prev[1], 0.0),
+                                             abs=1e-12)
+    loop = sim.loop
+    assert loop.steps >= 100 + 20 and loop.brake_steps > 100
+    assert loop.on_time + loop.late + loop.brake_steps == loop.steps
+    assert loop.latency.count == sim.accepted  # every answer was matched to its state
+    assert loop.latency.percentile(50.0) > 0.0
+    figures = dict(part.split('=') for part in sim.summary().split())
+    assert int(figures['loop_steps']) == loop.steps
+    assert int(figures['brake_steps']) == loop.brake_steps

@@ -19,6 +19,7 @@ from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import MultiArrayDimension
 
 NS_PER_S = 1_000_000_000
 
@@ -114,11 +115,62 @@ def joint_state_values(msg: JointState) -> tuple[int, tuple[float, ...], tuple[f
             tuple(msg.effort))
 
 
-def float64_array_message(size: int) -> Float64MultiArray:
-    """Build a ``Float64MultiArray`` of ``size`` zeros (layout left empty: a flat vector)."""
+ANSWER_PREFIX = 'answers_ns:'
+"""Label prefix of the one layout dimension of a tagged command (docs/simulator.md)."""
+NOT_AN_ANSWER = -1
+"""What :func:`command_answers` returns for a command that answers no state (a safety zero)."""
+
+
+def float64_array_message(size: int, tagged: bool = False) -> Float64MultiArray:
+    """
+    Build a ``Float64MultiArray`` of ``size`` zeros.
+
+    :param tagged: give it the one layout dimension (label, ``size``, stride ``size``) that
+        :func:`tag_command` writes the answered stamp into; False leaves the layout empty (a
+        flat vector, the forward-command convention). Either way the data is a flat vector.
+    """
     msg = Float64MultiArray()
     msg.data = [0.0] * size
+    if tagged:
+        msg.layout.dim = [MultiArrayDimension(label=f'{ANSWER_PREFIX}none', size=size,
+                                              stride=size)]
     return msg
+
+
+def tag_command(msg: Float64MultiArray, stamp_ns: int | None) -> Float64MultiArray:
+    """
+    Write into a tagged command which state it answers (its stamp, ns), or None for none.
+
+    The simulator applies a command only to the state it answers (lockstep) or while that state
+    is recent (realtime), and measures the loop latency from the tag.
+    """
+    msg.layout.dim[0].label = (f'{ANSWER_PREFIX}none' if stamp_ns is None
+                               else f'{ANSWER_PREFIX}{stamp_ns}')
+    return msg
+
+
+def command_answers(msg: Float64MultiArray) -> int | None:
+    """
+    Return the stamp (ns) of the state a command answers.
+
+    :return: the stamp; None for an untagged command (no layout, or another label: a command
+        typed by hand or from another controller); :data:`NOT_AN_ANSWER` for a tagged command
+        that answers no state.
+    :raises ValueError: for a tag that is not a whole number of nanoseconds.
+    """
+    dims = msg.layout.dim
+    if not dims:
+        return None
+    label = dims[0].label
+    if not label.startswith(ANSWER_PREFIX):
+        return None
+    text = label[len(ANSWER_PREFIX):]
+    if text == 'none':
+        return NOT_AN_ANSWER
+    if not text.isdigit():
+        raise ValueError(f'effort_commands layout label {label!r}: the answered stamp must be '
+                         f'a whole number of nanoseconds or "none"')
+    return int(text)
 
 
 def fill_float64_array(msg: Float64MultiArray, values: Sequence[float]) -> Float64MultiArray:

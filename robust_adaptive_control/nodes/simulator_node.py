@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import gc
 from itertools import accumulate
 import math
-import os
 import sys
 import time
 from typing import Any
@@ -49,6 +48,7 @@ from robust_adaptive_control.dynamics.plant import JointPlant
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 from robust_adaptive_control.nodes import conversions
 from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes import scheduling
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
 from robust_adaptive_control.nodes.qos import CLOCK_QOS
@@ -62,6 +62,8 @@ from std_srvs.srv import Trigger
 
 MODELS = ('arm', 'joint')
 MODES = ('realtime', 'lockstep')
+TIMEOUT_POLICIES = ('brake', 'zero')
+ANSWER_RING = 1024  # published states whose publish time is kept for the latency of their answer
 
 # Spec 1.6 initial configuration of the default run, at full precision: IK of the tip point
 # p0 = p_d(0) + (0.05, -0.05) = (0.25, -0.05) m with q3 = pi/2 and elbow +1 for the default arm
@@ -83,7 +85,9 @@ STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'pa
                'failed_joints', 'failure_times', 'scheduled_failure', 'command',
                'commands_accepted', 'commands_rejected', 'overruns',
                'republished', 'period_error_p50_us', 'period_error_p99_us',
-               'period_error_max_us', 'scheduler')
+               'period_error_max_us', 'scheduler', 'loop_steps', 'loop_on_time', 'loop_late',
+               'loop_missed', 'loop_latency_p50_us', 'loop_latency_p99_us',
+               'loop_latency_max_us', 'brake_steps', 'commands_ignored')
 
 
 def parameter_table() -> list[ParamSpec]:
@@ -149,10 +153,17 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('disturbance.seed', 0,
                   'seed of numpy.random.default_rng for the disturbance (applied at start and '
                   'at each ~/reset)', range=(0, 2 ** 31 - 1)),
-        ParamSpec('command_timeout', 0.1,
+        ParamSpec('command_timeout', 0.02,
                   'realtime: a command is applied for at most round(command_timeout * rate) '
-                  'steps, then the effort is zero until the next valid one (s)',
-                  range=(0.001, 3600.0)),
+                  'steps after the state it answers, then timeout_policy acts until the next '
+                  'valid one (s)', range=(0.001, 3600.0)),
+        ParamSpec('timeout_policy', 'brake',
+                  'realtime, after command_timeout without a valid command: brake (a damping '
+                  "torque -timeout_brake_gain q' on every working actuated joint, which holds "
+                  'the arm near where it is) or zero (no torque: the arm coasts)',
+                  constraints='one of: brake, zero'),
+        ParamSpec('timeout_brake_gain', 2.0,
+                  'damping of the timeout brake (N m s/rad), > 0', range=(1e-6, 1000.0)),
         ParamSpec('busy_wait', 0.001,
                   'realtime: the last part of each period (s) is spent polling instead of '
                   'sleeping while joint_states has a subscriber; sleeping wakes up to 1-2 ms '
@@ -162,7 +173,12 @@ def parameter_table() -> list[ParamSpec]:
                   'realtime: SCHED_FIFO priority of the loop thread, 1 .. 99 (needs root or an '
                   'rtprio limit; refused: a warning and normal priority); 0 keeps the normal '
                   'scheduler. Use with busy_wait of about 0.3 ms: the kernel throttles a '
-                  'real-time task that keeps a CPU busy', read_only=True, range=(0, 99)),
+                  'real-time task that keeps a CPU busy. Applied to every thread of the '
+                  'process (the middleware threads too)', read_only=True, range=(0, 99)),
+        ParamSpec('cpu_affinity', '',
+                  "realtime: CPUs for every thread of the process, e.g. '1' or '0,1'; '' keeps "
+                  'the CPU set', read_only=True,
+                  constraints='comma-separated CPU numbers this process may use, or empty'),
         ParamSpec('lockstep.republish_period', 0.1,
                   'lockstep: re-publish the current state after this long without a step (s, '
                   'wall time)', read_only=True, range=(0.01, 10.0)),
@@ -259,6 +275,9 @@ class SimulatorConfig:
     settle_time: float = 1.0
     failure_joint: int | None = None
     failure_time: float = 0.0
+    timeout_policy: str = 'brake'
+    brake_gain: float = 2.0
+    cpus: tuple[int, ...] = ()
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> SimulatorConfig:
@@ -292,7 +311,10 @@ class SimulatorConfig:
             wait_for_subscribers=int(values['wait_for_subscribers']),
             settle_time=float(values['subscriber_settle_time']),
             failure_joint=_failure_joint(values, physics, names),
-            failure_time=float(values['failure.time']))
+            failure_time=float(values['failure.time']),
+            timeout_policy=_choice(values, 'timeout_policy', TIMEOUT_POLICIES),
+            brake_gain=float(values['timeout_brake_gain']),
+            cpus=parse_cpus(values['cpu_affinity']))
         config.make_plant()
         return config
 
@@ -368,6 +390,23 @@ def _joint_parts(values: Mapping[str, Any]) -> tuple[SpaceJointParams, tuple[str
             (float(values['joint.initial_velocity']),))
 
 
+def parse_cpus(text: str) -> tuple[int, ...]:
+    """
+    Read ``cpu_affinity``: comma-separated CPU numbers ('' for none), checked against the CPUs.
+
+    :raises ValueError: for a malformed list or a CPU this process may not use.
+    """
+    text = str(text).strip()
+    if not text:
+        return ()
+    try:
+        cpus = tuple(int(part) for part in text.split(','))
+    except ValueError:
+        raise ValueError(f"cpu_affinity must be comma-separated CPU numbers such as '1' or "
+                         f"'0,1' (got {text!r})") from None
+    return scheduling.check_cpus(cpus)
+
+
 def tip_function(arm: PlanarArmParams) -> Callable[[Sequence[float]], tuple[float, float]]:
     """Return q (rad) -> tip position p (m): the plain-float closed form for 3 links."""
     if arm.n == 3:
@@ -433,6 +472,40 @@ class PeriodErrors:
         return min(edge_us * 1e-6, self.max)
 
 
+class LoopCounts:
+    """
+    The closed loop as the plant sees it (realtime), from the first accepted command on.
+
+    ``steps``: steps taken; ``on_time``: steps that applied the answer to the state they start
+    from; ``late``: steps that applied the answer to an older state (held, still within
+    ``command_timeout``); ``brake_steps``: steps under ``timeout_policy``; ``latency``: time from
+    publishing a state to receiving the command that answers it (s, a :class:`PeriodErrors`
+    histogram).
+    """
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.on_time = 0
+        self.late = 0
+        self.brake_steps = 0
+        self.latency = PeriodErrors()
+
+    @property
+    def missed(self) -> int:
+        """Steps that did not apply the answer to their own state."""
+        return self.steps - self.on_time
+
+    def figures(self) -> dict[str, int]:
+        """Return the counts and latency percentiles (us) as the summary and status report them."""
+        latency = self.latency
+        return {'loop_steps': self.steps, 'loop_on_time': self.on_time, 'loop_late': self.late,
+                'loop_missed': self.missed,
+                'loop_latency_p50_us': round(latency.percentile(50.0) * 1e6),
+                'loop_latency_p99_us': round(latency.percentile(99.0) * 1e6),
+                'loop_latency_max_us': round(latency.max * 1e6),
+                'brake_steps': self.brake_steps}
+
+
 class SimulatorNode(Node):
     """
     The ``simulator`` node (topics, parameters and the lockstep handshake: docs/simulator.md).
@@ -460,6 +533,8 @@ class SimulatorNode(Node):
         self._clock_steps = config.clock_steps
         self._init_counters()
         self._init_messages(config)
+        self._policy = config.timeout_policy
+        self._brake_gain = config.brake_gain
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command,
                                  COMMAND_QOS)
@@ -537,8 +612,13 @@ class SimulatorNode(Node):
 
     def _init_counters(self) -> None:
         self._command: tuple[float, ...] | None = None
-        self._command_step = 0
+        self._command_step = 0  # the step of the state the held command answers
         self._timed_out = False
+        self.ignored = 0
+        self.stale_answers = 0
+        self._published_k = [-1] * ANSWER_RING
+        self._published_at = [0.0] * ANSWER_RING
+        self.loop = LoopCounts()
         self.accepted = 0
         self.rejected = 0
         self.overruns = 0
@@ -575,27 +655,80 @@ class SimulatorNode(Node):
     def _on_command(self, msg: Float64MultiArray) -> None:
         values = msg.data
         problem = command_problem(values, self._actuated_names)
+        answers = None
+        if problem is None:
+            try:
+                answers = conversions.command_answers(msg)
+            except ValueError as err:
+                problem = str(err)
         if problem is not None:
             self.rejected += 1
             self.get_logger().error(problem, throttle_duration_sec=THROTTLE)
             return
+        k = self._plant.k
+        # Untagged (typed by hand, another controller): taken as the answer to the newest state.
+        step = k if answers is None else (None if answers == conversions.NOT_AN_ANSWER
+                                          else round(answers / self._ns_per_step))
+        if step is None or step > k or (self._lockstep and step != k) \
+                or (not self._lockstep and self._command is not None
+                    and step < self._command_step):
+            self._ignore(step, k)
+            return
         self.accepted += 1
         if self._lockstep:
             self._advance(tuple(values))
-        else:
-            self._command = tuple(values)
-            self._command_step = self._plant.k
-            self._timed_out = False
+            return
+        slot = step % ANSWER_RING
+        if self._published_k[slot] == step:
+            self.loop.latency.add(time.perf_counter() - self._published_at[slot])
+        else:  # older than the ring: at least its age in steps
+            self.loop.latency.add((k - step) * self._dt)
+        self._command = tuple(values)
+        self._command_step = step
+        self._timed_out = False
+
+    def _ignore(self, step: int | None, k: int) -> None:
+        """Count a valid command that is not applied: it answers no state, or an old one."""
+        self.ignored += 1
+        if step is None:
+            return  # a safety zero of the controller: the timeout policy covers it
+        self.stale_answers += 1
+        why = ('a state this simulator has not published' if step > k
+               else 'an older state than the one it waits for' if self._lockstep
+               else 'an older state than the held command')
+        self.get_logger().warning(
+            f'effort_commands answering the state of step {step} ignored: {why} (step {k}); '
+            f'{self.stale_answers} such command(s) so far', throttle_duration_sec=THROTTLE)
 
     def _held_command(self) -> tuple[float, ...]:
-        """Realtime: the latest valid command, or zeros once it is older than the timeout."""
-        if self._command is not None and self._plant.k - self._command_step < self._hold_steps:
-            return self._command
-        if self._command is not None and not self._timed_out:
-            self._timed_out = True
-            self.get_logger().warning(
-                f'no valid effort_commands for {self.parameters.config.command_timeout:g} s; '
-                f'applying zero effort until the next one', throttle_duration_sec=THROTTLE)
+        """
+        Realtime: the command for the step from the current state, counted in :attr:`loop`.
+
+        The latest valid command while the state it answers is less than ``command_timeout``
+        old; after that ``timeout_policy``: the damping brake or zeros.
+        """
+        k = self._plant.k
+        loop = self.loop
+        if self._command is not None:
+            loop.steps += 1
+            if k - self._command_step < self._hold_steps:
+                if self._command_step == k:
+                    loop.on_time += 1
+                else:
+                    loop.late += 1
+                return self._command
+            loop.brake_steps += 1
+            if not self._timed_out:
+                self._timed_out = True
+                self.get_logger().warning(
+                    f'no effort_commands answering a state of the last '
+                    f'{self.parameters.config.command_timeout:g} s; applying '
+                    f'{"the damping brake" if self._policy == "brake" else "zero effort"} until '
+                    f'the next one', throttle_duration_sec=THROTTLE)
+        if self._policy == 'brake':
+            qd = self._plant.velocities
+            gain = self._brake_gain
+            return tuple(-gain * qd[j] for j in self._plant.actuated)
         return self._zero_command
 
     def _advance(self, command: Sequence[float]) -> None:
@@ -669,6 +802,9 @@ class SimulatorNode(Node):
         conversions.fill_joint_state(self._state_msg, stamp, positions, plant.velocities,
                                      plant.applied)
         published = self.published
+        slot = plant.k % ANSWER_RING
+        self._published_k[slot] = plant.k
+        self._published_at[slot] = time.perf_counter()
         self._state_pub.publish(self._state_msg)
         published['joint_states'] += 1
         if self._clock_pub is not None and plant.k % self._clock_steps == 0:
@@ -743,7 +879,11 @@ class SimulatorNode(Node):
         Keys: ``steps`` (k), ``joint_states``, ``/clock`` and ``end_effector`` (messages
         published, re-publications included), ``republished``, ``commands_accepted``,
         ``commands_rejected``, ``overruns``, ``period_error_p50_us``, ``period_error_p99_us``,
-        ``period_error_max_us``.
+        ``period_error_max_us``, ``commands_ignored`` (valid commands not applied: answers to no
+        state or to an old one), and the realtime loop at the plant (:class:`LoopCounts`):
+        ``loop_steps``, ``loop_on_time``, ``loop_late``, ``loop_missed``,
+        ``loop_latency_p50_us``, ``loop_latency_p99_us``, ``loop_latency_max_us``,
+        ``brake_steps``.
         """
         errors = self.period_errors
         values = {'steps': self._plant.k, **self.published, 'republished': self.republished,
@@ -751,7 +891,8 @@ class SimulatorNode(Node):
                   'overruns': self.overruns,
                   'period_error_p50_us': round(errors.percentile(50.0) * 1e6),
                   'period_error_p99_us': round(errors.percentile(99.0) * 1e6),
-                  'period_error_max_us': round(errors.max * 1e6)}
+                  'period_error_max_us': round(errors.max * 1e6),
+                  'commands_ignored': self.ignored, **self.loop.figures()}
         return ' '.join(f'{key}={value}' for key, value in values.items())
 
     def _run_realtime(self, executor: Executor, done: Callable[[], bool]) -> None:
@@ -760,37 +901,41 @@ class SimulatorNode(Node):
         gc.collect()
         gc.freeze()
         gc.disable()
-        scheduler = os.sched_getscheduler(0), os.sched_getparam(0)
+        applied = None
         try:
-            self._raise_priority()
+            applied = self._raise_priority()
             self._anchor()
             while params.running(self) and not done():
                 self._realtime_step(executor)
         finally:
-            os.sched_setscheduler(0, *scheduler)
+            if applied is not None:
+                scheduling.restore_scheduling(applied)
             self._scheduler = 'normal'
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
 
-    def _raise_priority(self) -> None:
-        priority = self.parameters.config.realtime_priority
-        if priority == 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except OSError as err:
+    def _raise_priority(self) -> scheduling.Scheduling | None:
+        config = self.parameters.config
+        priority = config.realtime_priority
+        if priority == 0 and not config.cpus:
+            return None
+        applied = scheduling.apply_scheduling(priority, config.cpus)
+        if applied.problem is not None:
             self.get_logger().warning(
-                f'realtime_priority {priority}: SCHED_FIFO refused ({err}); the loop runs at '
-                f'normal priority')
-            return
-        self._scheduler = f'SCHED_FIFO {priority}'
-        self.get_logger().info(f'realtime loop at SCHED_FIFO priority {priority}')
+                f'realtime_priority {priority}, cpu_affinity {list(config.cpus)}: refused '
+                f'({applied.problem}); the loop runs with normal scheduling')
+            return None
+        self._scheduler = applied.description
+        self.get_logger().info(f'realtime loop: {applied.description} (every thread)')
+        if priority == 0:
+            return applied
         if self.parameters.config.busy_wait > 0.5 * self._dt:
             self.get_logger().warning(
                 'busy_wait polls more than half of each period at real-time priority; the '
                 'kernel throttles such a task (kernel.sched_rt_runtime_us) with stalls of '
                 'tens of ms: set busy_wait to about 0.0003 s')
+        return applied
 
     def _anchor(self) -> None:
         """Restart the wall-clock schedule: the current state is due now and published."""
@@ -856,6 +1001,7 @@ class SimulatorNode(Node):
         self._command = None
         self._timed_out = False
         self.period_errors.clear()
+        self.loop = LoopCounts()
         self._anchor()
         self.publish_status()
         response.success = True
@@ -923,7 +1069,8 @@ class SimulatorNode(Node):
             'period_error_p50_us': f'{self.period_errors.percentile(50.0) * 1e6:.0f}',
             'period_error_p99_us': f'{self.period_errors.percentile(99.0) * 1e6:.0f}',
             'period_error_max_us': f'{self.period_errors.max * 1e6:.0f}',
-            'scheduler': self._scheduler,
+            'scheduler': self._scheduler, 'commands_ignored': str(self.ignored),
+            **{key: str(value) for key, value in self.loop.figures().items()},
         }
         self._listened = self._state_pub.get_subscription_count() > 0
         msg = self._status_msg

@@ -1,0 +1,282 @@
+"""
+Timing of the states a realtime controller answers: age, missed steps, and the safe actions.
+
+A controller over a network answers states that may come late, out of a backlog, or after a
+stall of its own process. :class:`StateTiming` classifies every state from its stamp (simulation
+time) and the wall time it was read at, and :class:`Rejoin` takes the reference from wherever the
+plant is after a stall back to the planned one without a jump. docs/controller.md ("Late
+states") states the rules and their thresholds; the node applies them.
+
+Classes of a state (:class:`TimingVerdict`):
+
+- ``fresh``: answered normally;
+- ``late``: its age is above ``late_age`` or it follows ``late_missed`` or more missed steps:
+  answered, but the adaptation is frozen for that step (delay must not drive the estimates);
+- ``stale``: read after missed steps and older than ``stale_age``: not answered at all (a newer
+  state is on its way; the plant never applies an answer to an old state);
+- ``resume``: the first state after a gap of ``stall_gap`` or more: answered through a
+  :class:`Rejoin` (reference blended from the present state), adaptation frozen and torque
+  rate limited until the blend ends;
+- ``old``: a stamp at or before the last one answered (a re-publication or a foreign
+  publisher): ignored.
+
+The age is the wall-clock delay of a state beyond the fastest delivery seen recently: ``now -
+t`` minus its minimum over the last two windows of ``WINDOW`` states. It is only defined while
+simulation time runs at wall-clock speed (within ``RATE_TOLERANCE``), i.e. against a realtime
+simulator; a lockstep run has no age (0) and only its stamps count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import NamedTuple
+
+import numpy as np
+from robust_adaptive_control.control.base import Reference
+from robust_adaptive_control.control.reference_model import ReferenceModel
+from robust_adaptive_control.dynamics import planar_arm
+
+WINDOW = 250  # states per window of the minimum delivery offset (0.25 s at 1 kHz)
+RATE_TOLERANCE = 0.05  # |d(sim time)/d(wall time) - 1| below which the clock is realtime
+FRESH, LATE, STALE, RESUME, OLD = 'fresh', 'late', 'stale', 'resume', 'old'
+
+
+@dataclass(frozen=True)
+class TimingSettings:
+    """
+    Thresholds of :class:`StateTiming` (defaults: docs/controller.md, "Late states").
+
+    :param dt: control period (s), > 0.
+    :param late_age: age above which a state is late (s), > 0.
+    :param late_missed: missed steps before a state that make it late (-), >= 1.
+    :param stale_age: age above which a state read after missed steps is not answered (s).
+    :param stall_gap: gap between two answered stamps that starts a rejoin (s), > dt.
+    :param rejoin_time: duration of the blend back to the planned reference (s), > 0.
+    :param torque_rate: torque rate limit during the rejoin (N m/s), > 0.
+    """
+
+    dt: float = 1e-3
+    late_age: float = 0.003
+    late_missed: int = 3
+    stale_age: float = 0.02
+    stall_gap: float = 0.05
+    rejoin_time: float = 0.5
+    torque_rate: float = 200.0
+
+    def __post_init__(self) -> None:
+        for name in ('dt', 'late_age', 'stale_age', 'rejoin_time', 'torque_rate'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be a finite number > 0 (got {value})')
+        if isinstance(self.late_missed, bool) or not isinstance(self.late_missed, int) \
+                or self.late_missed < 1:
+            raise ValueError(f'late_missed must be a whole number >= 1 (got {self.late_missed!r})')
+        if not (math.isfinite(self.stall_gap) and self.stall_gap > 2.0 * self.dt):
+            raise ValueError(f'stall_gap must be more than two control periods, '
+                             f'{2.0 * self.dt:g} s (got {self.stall_gap})')
+        if self.stale_age < self.late_age:
+            raise ValueError(f'stale_age ({self.stale_age} s) must not be below late_age '
+                             f'({self.late_age} s)')
+
+
+class TimingVerdict(NamedTuple):
+    """
+    What :meth:`StateTiming.observe` says of one state.
+
+    :param kind: ``fresh``, ``late``, ``stale``, ``resume`` or ``old``.
+    :param age: wall-clock age beyond the fastest recent delivery (s); 0 when not realtime.
+    :param missed: steps missed since the previous state read (-).
+    """
+
+    kind: str
+    age: float
+    missed: int
+
+
+class StateTiming:
+    """
+    Classify each state read by its stamp and wall-clock read time (plain floats, O(1)).
+
+    :param settings: thresholds.
+    """
+
+    def __init__(self, settings: TimingSettings | None = None) -> None:
+        self.settings = settings or TimingSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every state (a new run)."""
+        self.last_t: float | None = None
+        self._min_prev = math.inf
+        self._min_cur = math.inf
+        self._count = 0
+        self._block_start: tuple[float, float] | None = None
+        self.realtime_clock = False
+        self.max_age = 0.0
+
+    def observe(self, t: float, now: float) -> TimingVerdict:
+        """
+        Classify the state stamped ``t`` (s, simulation time) read at ``now`` (s, wall time).
+
+        The state counts as the newest one read unless it is ``old``.
+        """
+        s = self.settings
+        last = self.last_t
+        if last is not None and t <= last:
+            return TimingVerdict(OLD, 0.0, 0)
+        missed = 0 if last is None else max(0, round((t - last) / s.dt) - 1)
+        offset = now - t
+        self._window(t, now, offset)
+        age = max(0.0, offset - min(self._min_prev, self._min_cur)) if self.realtime_clock \
+            else 0.0
+        if age > self.max_age:
+            self.max_age = age
+        if missed and age > s.stale_age:
+            # A stalled reader's backlog: a newer state exists; never answer this one. It does
+            # not move last_t, so the next state still sees the whole gap.
+            return TimingVerdict(STALE, age, missed)
+        self.last_t = t
+        if last is not None and t - last >= s.stall_gap:
+            return TimingVerdict(RESUME, age, missed)
+        if age > s.late_age or missed >= s.late_missed:
+            return TimingVerdict(LATE, age, missed)
+        return TimingVerdict(FRESH, age, missed)
+
+    def _window(self, t: float, now: float, offset: float) -> None:
+        if offset < self._min_cur:
+            self._min_cur = offset
+        self._count += 1
+        if self._block_start is None:
+            self._block_start = (t, now)
+            return
+        if self._count < WINDOW:
+            return
+        t0, now0 = self._block_start
+        wall = now - now0
+        self.realtime_clock = wall > 0.0 and abs((t - t0) / wall - 1.0) < RATE_TOLERANCE
+        self._min_prev, self._min_cur = self._min_cur, math.inf
+        self._count = 0
+        self._block_start = (t, now)
+
+
+def _quintic_decay(tau: float, duration: float, d0: float, v0: float
+                   ) -> tuple[float, float, float]:
+    """
+    Offset d(tau) with d(0) = d0, d'(0) = v0, d''(0) = 0 and d = d' = d'' = 0 at ``duration``.
+
+    d(tau) = d0 (1 - 10 s^3 + 15 s^4 - 6 s^5) + v0 T (s - 6 s^3 + 8 s^4 - 3 s^5), s = tau / T:
+    the two quintic Hermite basis functions of the start value and slope.
+
+    :return: (d, d', d'') at tau.
+    """
+    if tau >= duration:
+        return 0.0, 0.0, 0.0
+    T = duration
+    s = max(0.0, tau) / T
+    s2 = s * s
+    s3 = s2 * s
+    h0 = 1.0 - 10.0 * s3 + 15.0 * s3 * s - 6.0 * s3 * s2
+    h0d = (-30.0 * s2 + 60.0 * s3 - 30.0 * s3 * s) / T
+    h0dd = (-60.0 * s + 180.0 * s2 - 120.0 * s3) / (T * T)
+    h1 = T * (s - 6.0 * s3 + 8.0 * s3 * s - 3.0 * s3 * s2)
+    h1d = 1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s3 * s
+    h1dd = (-36.0 * s + 96.0 * s2 - 60.0 * s3) / T
+    return (d0 * h0 + v0 * h1, d0 * h0d + v0 * h1d, d0 * h0dd + v0 * h1dd)
+
+
+class Rejoin:
+    """
+    Reference blended from the present state back to the planned one over ``duration``.
+
+    ``reference'(t) = reference(t) + d(t - t0)`` per coordinate, with ``d`` the quintic of
+    :func:`_quintic_decay` that starts at the present error (position and rate) and ends at zero
+    with zero rate and acceleration: the tracking error is zero at the resume and the planned
+    reference is back, without a step, at ``t0 + duration``.
+
+    :param t0: resume time (s).
+    :param duration: blend duration (s), > 0.
+    :param position: the present task position, one value per coordinate.
+    :param rate: the present task rate, one value per coordinate.
+    :param reference: the planned reference, ``reference(t) -> (p, p', p'')``.
+    """
+
+    def __init__(self, t0: float, duration: float, position: tuple[float, ...],
+                 rate: tuple[float, ...], reference: Reference) -> None:
+        p, v, _ = reference(t0)
+        self.scalar = not isinstance(p, tuple)
+        p, v = ((p,), (v,)) if self.scalar else (p, v)
+        self.t0, self.duration = float(t0), float(duration)
+        self.d0 = tuple(a - b for a, b in zip(position, p, strict=True))
+        self.v0 = tuple(a - b for a, b in zip(rate, v, strict=True))
+        self.end = self.t0 + self.duration
+
+    def active(self, t: float) -> bool:
+        """Return True while the blend is not over at ``t``."""
+        return t < self.end
+
+    def wrap(self, reference: Reference) -> Reference:
+        """Return the blended reference (the planned one from ``t0 + duration`` on)."""
+        t0, T, d0, v0, scalar = self.t0, self.duration, self.d0, self.v0, self.scalar
+
+        def blended(t: float) -> tuple:
+            p, v, a = reference(t)
+            if t >= t0 + T:
+                return p, v, a
+            parts = [_quintic_decay(t - t0, T, d, w) for d, w in zip(d0, v0, strict=True)]
+            if scalar:
+                d, dv, da = parts[0]
+                return p + d, v + dv, a + da
+            return (tuple(x + part[0] for x, part in zip(p, parts, strict=True)),
+                    tuple(x + part[1] for x, part in zip(v, parts, strict=True)),
+                    tuple(x + part[2] for x, part in zip(a, parts, strict=True)))
+
+        return blended
+
+
+def rate_limited(command: tuple[float, ...], previous: tuple[float, ...],
+                 max_step: float) -> tuple[tuple[float, ...], bool]:
+    """
+    Limit each torque's change from ``previous`` to ``max_step`` (N m).
+
+    :return: the limited command and whether any value was limited.
+    """
+    out = []
+    limited = False
+    for c, p in zip(command, previous, strict=True):
+        if c > p + max_step:
+            c, limited = p + max_step, True
+        elif c < p - max_step:
+            c, limited = p - max_step, True
+        out.append(c)
+    return tuple(out), limited
+
+
+def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, ...],
+                 reference: Reference, duration: float) -> Rejoin | None:
+    """
+    Make the present state the start of the tracking again, for any law of this package.
+
+    Joint laws with a reference model (``law.model``, mrac and joint pd) re-seat the model at
+    the measured angle and rate: their error is zero now and the model itself converges back to
+    the reference command, so no blend is needed (None is returned). Arm laws get a
+    :class:`Rejoin` from the tip position and velocity of the nominal arm (link lengths are
+    exact, spec 1.4) to the planned reference.
+
+    :param law: the law in use (``nominal``/``design`` arm, or ``model``).
+    :param t: resume time (s).
+    :param q: joint angles (rad).
+    :param qd: joint rates (rad/s).
+    :param reference: the planned reference.
+    :param duration: blend duration (s).
+    """
+    model = getattr(law, 'model', None)
+    if isinstance(model, ReferenceModel):
+        model.thm, model.thmd, model.clock = float(q[0]), float(qd[0]), float(t)
+        return None
+    arm = getattr(law, 'design', None) or law.nominal
+    qa = np.asarray(q, dtype=float)
+    p = planar_arm.forward_kinematics(arm, qa)
+    v = planar_arm.jacobian(arm, qa) @ np.asarray(qd, dtype=float)
+    return Rejoin(t, duration, (float(p[0]), float(p[1])), (float(v[0]), float(v[1])),
+                  reference)

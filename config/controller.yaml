@@ -75,3 +75,15 @@
     pd:
       kp: 5.0                   # N m/rad, joint pd proportional gain, >= 0
       kd: 0.6                   # N m s/rad, joint pd derivative gain, >= 0
+
+    # Late states (realtime): docs/controller.md, "Late states".
+    late:
+      age: 0.003                # s, older (beyond the fastest recent delivery): adaptation frozen
+      missed: 3                 # a state after this many missed steps is late too
+      stale_age: 0.02           # s, read after missed steps and older: never answered
+      stall_gap: 0.05           # s of simulation time since the last answer: a stall, rejoin
+      rejoin_time: 1.25         # s, blend from the present state back to the reference
+      torque_rate: 200.0        # N m/s, torque rate limit while rejoining (from 0 at the resume)
+
+    realtime_priority: 0        # SCHED_FIFO priority of every thread, 0 = normal (read-only)
+    cpu_affinity: ''            # CPUs of every thread, e.g. '1'; '' keeps them (read-only)

@@ -93,6 +93,8 @@
     # Simulation time of the scheduled failure (s), 0.0 .. 1e6: before the step from state
     # round(failure.time * rate).
     failure.time: 0.0
+    # Simulation time at which the run ends: no step after it (s), 0 = until stopped. Read-only.
+    stop_time: 0.0
     # Publish the tip position on end_effector (arm only). Read-only.
     publish_end_effector: true
     # Frame of the end_effector point. Read-only.

@@ -30,6 +30,11 @@ LAUNCH_SETTLE_TIME = 3.5  # s (wall): the same under ros2 launch, where nothing 
 LOCKSTEP_TIMEOUT = 30.0  # s (wall): controller state/reference timeouts in lockstep
 CLOCK_PERIOD = 0.01  # s of simulation time between /clock messages (100 Hz)
 REALTIME_PRIORITY = 20  # SCHED_FIFO priority of the simulator loop where permitted
+# The controller runs one SCHED_FIFO level below the simulator: the plant's period comes first,
+# the controller's answer next, everything else (recorder, trajectory, the demo) after both.
+CONTROLLER_PRIORITY_OFFSET = 1
+LOW_PRIORITY_NICE = 10  # niceness added to the recorder and the trajectory node in realtime
+LOW_PRIORITY_NODES = ('recorder', 'trajectory')
 BUSY_WAIT_FIFO = 0.0003  # s polled per period under SCHED_FIFO (the kernel throttles more)
 BUSY_WAIT_NORMAL = 0.0  # s at normal priority: sleep (polling gains nothing on 2 cores)
 
@@ -114,19 +119,49 @@ SCENARIOS: dict[str, DemoScenario] = {s.name: s for s in (
 @dataclass(frozen=True)
 class RealtimeSettings:
     """
-    How the realtime simulator holds its period (ignored in lockstep).
+    How the realtime loop holds its period: simulator and controller (ignored in lockstep).
 
     :param priority: SCHED_FIFO priority of the simulator loop, 0 for the normal scheduler.
     :param busy_wait: part of each period that is polled rather than slept (s).
+    :param cpu_affinity: CPUs the controller process is pinned to (its ``cpu_affinity``
+        parameter, ``'1'`` or ``'0,1'``); empty: left unchanged, and the parameter is not
+        passed at all (the node's default, ``''``, means unchanged; an empty value on a
+        ``-p name:=`` command line would not even be a string).
     """
 
     priority: int = 0
     busy_wait: float = BUSY_WAIT_NORMAL
+    cpu_affinity: tuple[int, ...] = ()
 
     @classmethod
     def for_priority(cls, priority: int) -> RealtimeSettings:
         """Pair ``priority`` with its busy wait: short under SCHED_FIFO, none otherwise."""
         return cls(priority, BUSY_WAIT_FIFO if priority > 0 else BUSY_WAIT_NORMAL)
+
+    @property
+    def controller_priority(self) -> int:
+        """
+        SCHED_FIFO priority of the controller: one below the simulator's, 0 (normal) for none.
+
+        A simulator priority of 1 leaves no level below it: the controller then stays on the
+        normal scheduler.
+        """
+        below = self.priority - CONTROLLER_PRIORITY_OFFSET
+        return below if below > 0 else 0
+
+
+def niceness(node: str, mode: str) -> int:
+    """
+    Return the niceness added to a node's process (0 for none).
+
+    :data:`LOW_PRIORITY_NICE` for the recorder and the trajectory node in realtime, else 0.
+
+    The loop is simulator <-> controller; in realtime the recorder and the trajectory node must
+    not take a CPU from it (with or without SCHED_FIFO: without it, nice is what orders the
+    processes). In lockstep the loop waits for every node, the recorder included, so nothing
+    is lowered there.
+    """
+    return LOW_PRIORITY_NICE if mode == 'realtime' and node in LOW_PRIORITY_NODES else 0
 
 
 def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None = None,
@@ -139,8 +174,10 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
       need no more, and each ``/clock`` message costs every such node a callback), and the start
       condition: ``joint_states`` matched by the controller (and the recorder), then
       :data:`START_SETTLE_TIME`; realtime priority and busy wait from ``realtime``.
-    - controller: law, model, sim time; in lockstep long wall-clock timeouts, since the run
-      waits for the slowest node and a timeout would publish an effort that answers no state.
+    - controller: law, model, sim time; in realtime its SCHED_FIFO priority
+      (:attr:`RealtimeSettings.controller_priority`, one below the simulator's) and, when set,
+      its ``cpu_affinity``; in lockstep long wall-clock timeouts, since the run waits for the
+      slowest node and a timeout would publish an effort that answers no state.
     - trajectory: the reference mode, starting at t = 0 of sim time, exiting
       :data:`SETTLE_TIME` after ``duration`` s of reference.
 
@@ -165,11 +202,18 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
     if mode == 'realtime':
         simulator.update(realtime_priority=realtime.priority, busy_wait=realtime.busy_wait)
     controller = {'law': scenario.law, 'model': scenario.model, 'use_sim_time': True}
+    if mode == 'realtime':
+        controller['realtime_priority'] = realtime.controller_priority
+        if realtime.cpu_affinity:
+            controller['cpu_affinity'] = ','.join(str(int(cpu)) for cpu in realtime.cpu_affinity)
     if mode == 'lockstep':
         controller.update(state_timeout=LOCKSTEP_TIMEOUT, reference_timeout=LOCKSTEP_TIMEOUT)
     trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,
                   'duration': float(duration or scenario.duration), 'settle_time': SETTLE_TIME,
                   'use_sim_time': True}
+    # The run ends at the same simulation time in every process: the simulator stops stepping
+    # where the reference ends (duration + settle time), however late the others notice.
+    simulator['stop_time'] = trajectory['duration'] + SETTLE_TIME
     out = {'recorder': {}, 'trajectory': trajectory, 'controller': controller,
            'simulator': simulator}
     for node, values in scenario.extra.items():
@@ -225,9 +269,16 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
     overrides['recorder']['output'] = (LaunchConfiguration('bag').perform(context)
                                        or os.path.join('runs', f'{scenario}_bag'))
     nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
-                        parameters=[str(config_file(name)), overrides[name]])
+                        parameters=[str(config_file(name)), overrides[name]],
+                        **_nice_prefix(name, mode))
              for name in NODES if record or name != 'recorder'}
     return [*nodes.values(), *_end_rules(nodes)]
+
+
+def _nice_prefix(node: str, mode: str) -> dict[str, str]:
+    """``prefix='nice -n 10'`` for a node run at lower priority (:func:`niceness`), else none."""
+    nice = niceness(node, mode)
+    return {'prefix': f'nice -n {nice}'} if nice else {}
 
 
 def _end_rules(nodes: dict[str, Any]) -> list[Any]:
@@ -290,10 +341,12 @@ def scenario_launch_description(scenario: str) -> Any:
     Launch arguments: ``mode`` (realtime | lockstep), ``record`` (true | false), ``bag``
     (output folder, must not exist; default ``runs/<scenario>_bag``), ``duration`` (s of
     reference; 0 = the scenario's), ``realtime_priority`` (SCHED_FIFO priority of the
-    simulator, 0 = normal scheduler). The trajectory node's exit (the end of the reference)
-    stops the simulator and the controller with SIGINT; once both have exited the launch shuts
-    down, which stops the recorder (it finishes its bag). Any other node's exit shuts the
-    launch down at once.
+    simulator, 0 = normal scheduler; the controller gets one less, see
+    :attr:`RealtimeSettings.controller_priority`). In realtime the recorder and the trajectory
+    node run under ``nice -n 10`` (:func:`niceness`). The trajectory node's exit (the end of the
+    reference) stops the simulator and the controller with SIGINT; once both have exited the
+    launch shuts down, which stops the recorder (it finishes its bag). Any other node's exit
+    shuts the launch down at once.
 
     :param scenario: a key of :data:`SCENARIOS`.
     :return: the ``launch.LaunchDescription``.
@@ -317,8 +370,8 @@ def scenario_launch_description(scenario: str) -> Any:
         DeclareLaunchArgument('duration', default_value='0.0',
                               description=f'seconds of reference; 0: {spec.duration:g} s'),
         DeclareLaunchArgument('realtime_priority', default_value='0',
-                              description='SCHED_FIFO priority of the realtime simulator '
-                                          '(needs root or an rtprio limit); 0: normal '
-                                          'scheduler'),
+                              description='SCHED_FIFO priority of the realtime simulator, '
+                                          'the controller one less (needs root or an rtprio '
+                                          'limit); 0: normal scheduler'),
         OpaqueFunction(function=lambda context: _nodes_for(context, scenario)),
     ])

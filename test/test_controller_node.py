@@ -25,9 +25,9 @@ from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.controller_node import law_gains
 from robust_adaptive_control.nodes.controller_node import REFERENCE_QOS
 from robust_adaptive_control.nodes.controller_node import resolve_model
-from robust_adaptive_control.nodes.controller_node import STATE_QOS
 from robust_adaptive_control.nodes.controller_node import STATUS_QOS
 from robust_adaptive_control.nodes.controller_node import TABLE
+from robust_adaptive_control.nodes.qos import STATE_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
@@ -104,6 +104,9 @@ class Rig:
     def __init__(self, make_node, executor, spin, rclpy_context, **params):
         # No stale-state zeros in the middle of a test unless the test asks for them.
         params.setdefault('state_timeout', 60.0)
+        # The rig jumps between arbitrary steps: no late or stall handling unless asked for.
+        params.setdefault('late__missed', 1000000)
+        params.setdefault('late__stall_gap', 3600.0)
         overrides = [Parameter(k.replace('__', '.'), value=v) for k, v in params.items()]
         self.controller = make_node(ControllerNode, parameter_overrides=overrides)
         self.probe = make_node(Probe)

@@ -162,6 +162,29 @@ def assert_succeeded(run: DemoRun) -> None:
     assert run.code == 0, f'demo exited with {run.code}:\n{run.stdout}\n{run.stderr}'
     assert 'the reference has ended' in run.stderr
     assert run.record['ended'] is True and run.record['failure'] is None
+    assert_verdict_printed(run)
+
+
+def assert_completed(run: DemoRun) -> None:
+    """
+    Check that a realtime run ended; it may still fail its bands or loop health (status 3).
+
+    Realtime figures depend on the machine's load: the verdict is checked for consistency
+    (its line last, its exit status), not for PASS.
+    """
+    assert run.code in (0, 3), f'demo exited with {run.code}:\n{run.stdout}\n{run.stderr}'
+    assert 'the reference has ended' in run.stderr
+    assert run.record['ended'] is True and run.record['failure'] is None
+    assert_verdict_printed(run)
+
+
+def assert_verdict_printed(run: DemoRun) -> None:
+    """Check that the verdict is the last line printed, and that the exit status follows it."""
+    verdict = run.record['verdict']
+    assert run.stdout.splitlines()[-1] == verdict['line']
+    assert verdict['line'].startswith(f'demo: {"PASS" if verdict["ok"] else "FAIL"}  '
+                                      f'{run.scenario} {run.record["mode"]}: ')
+    assert run.code == (0 if verdict['ok'] else 3)
 
 
 def assert_simulator_topics_complete(run: DemoRun) -> None:
@@ -297,10 +320,18 @@ def test_composed_run_records_everything_and_matches_the_headless_run(runs):
 def test_default_realtime_run(runs):
     # The default set-up (realtime at 1 kHz, four processes) over a 2 s reference.
     run = runs.get('realtime', 'arm_cartesian', '--duration', '2.0')
-    assert_succeeded(run)
+    assert_completed(run)
     record = run.record
     assert (record['mode'], record['processes']) == ('realtime', 'separate')
     assert record['realtime_priority'] in (0, 20)
+    assert record['controller_realtime_priority'] == (19 if record['realtime_priority'] else 0)
+    # Recorder, trajectory and the demo's monitor 10 nicer than the loop's two nodes.
+    nice = record['nice']
+    assert nice['recorder'] == nice['trajectory'] == nice['demo'] == nice['simulator'] + 10
+    assert nice['controller'] == nice['simulator']
+    verdict = record['verdict']
+    assert 'no bands for this duration' in verdict['line']  # a 2 s reference: no bands
+    assert [c['name'] for c in verdict['health']] == ['missed', 'latency_p99', 'overruns']
     assert 'realtime at 1000 Hz, four processes' in run.stdout
     assert 'overruns' in run.stdout and 'period error' in run.stdout
     counts = record['simulator_counts']
@@ -572,7 +603,7 @@ def test_realtime_failure_run_switches_only_for_the_real_failure(runs):
     # commands); the only switch is the one for joint 3 at or after its failure. No tracking
     # numbers here: realtime tracking depends on the machine's load.
     run = runs.get('realtime_arm_failure', 'arm_failure')
-    assert_succeeded(run)
+    assert_completed(run)
     failure = run.record['actuator_failure']
     assert failure['failed_joint_name'] == 'joint3'
     assert run.analysis[0].events['failed_joints'] == [2]

@@ -101,7 +101,7 @@ class Probe(Node):
         self.status['level'] = msg.level
 
     def send(self, values, answers=None):
-        """Publish a command; ``answers``: the stamp (ns) it answers, tagged as the controller does."""
+        """Publish a command; ``answers``: the stamp (ns) it answers (tagged as the controller)."""
         if answers is None:
             msg = Float64MultiArray()
             msg.data = [float(v) for v in values]

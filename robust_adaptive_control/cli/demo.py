@@ -12,8 +12,26 @@ which finishes the bag; then it analyses the bag (:func:`..cli.analyze.analyze_l
 metrics with the set-up that ran and the published and recorded message counts, and writes
 ``metrics.json`` and the figures. A node that dies stops the run: the others are stopped, the
 demo says which node died and why (exit status or signal, the end of its log), still finishes
-(or recovers) the bag, and exits with status 1. docs/demo.md describes the options and the
-output folder.
+(or recovers) the bag, and exits with status 1.
+
+The last line printed is the verdict (:func:`judge`): ``demo: PASS  <scenario> <mode>: ...`` or
+``demo: FAIL  ...``, from the acceptance bands of the scenario's headless twin (runs of the
+scenario's own length) and, in realtime, the loop's health at the plant (the simulator's
+``final counts``: missed steps, command latency p99, overruns) against the thresholds
+(:data:`MAX_MISSED_PCT`, :data:`MAX_LATENCY_P99_MS`, :data:`MAX_OVERRUNS_PCT`; options
+``--max-missed``, ``--max-latency-p99``, ``--max-overruns``).
+
+Exit status: 0 the run completed and the verdict is PASS; 1 a node died, the run stalled or the
+bag could not be analysed; 2 bad options (argparse); 3 the run completed but a band or a
+realtime health check failed (or a health figure was not measured); 130 interrupted (Ctrl-C,
+SIGTERM).
+
+Priorities (realtime): the loop is simulator <-> controller. Where SCHED_FIFO is permitted the
+simulator loop runs at :data:`..launch_common.REALTIME_PRIORITY` and the controller one below
+(:attr:`..launch_common.RealtimeSettings.controller_priority`); the recorder and the trajectory
+node are started under ``nice -n 10`` and, once every node is started, this process (the
+monitor) lowers its own threads by 10 too, with or without SCHED_FIFO. docs/demo.md describes
+the options and the output folder.
 """
 
 from __future__ import annotations
@@ -27,9 +45,11 @@ from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import replace
 import json
+import math
 import os
 from pathlib import Path
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -47,7 +67,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import get_rmw_implementation_identifier
+from robust_adaptive_control.analysis.bands import BandResult
 from robust_adaptive_control.analysis.bands import evaluate_bands
+from robust_adaptive_control.analysis.bands import format_value
 from robust_adaptive_control.analysis.bands import supplementary_metrics
 from robust_adaptive_control.analysis.bands import text_table
 from robust_adaptive_control.analysis.plots import plot_bag
@@ -56,6 +78,8 @@ from robust_adaptive_control.cli.analyze import format_table
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DemoScenario
+from robust_adaptive_control.launch_common import LOW_PRIORITY_NICE
+from robust_adaptive_control.launch_common import niceness
 from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import NODES
 from robust_adaptive_control.launch_common import REALTIME_PRIORITY
@@ -88,12 +112,39 @@ PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a te
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.
 INTERRUPT_GRACE = 2.0
 LOG_TAIL_LINES = 12
-EXIT_FAILED, EXIT_INTERRUPTED = 1, 130
+EXIT_OK, EXIT_FAILED, EXIT_BAD_RUN, EXIT_INTERRUPTED = 0, 1, 3, 130
+# Realtime health of the loop, at the plant (the simulator's final counts); docs/demo.md says why.
+MAX_MISSED_PCT = 0.5  # % of loop_steps whose command answered an older state, or none
+MAX_LATENCY_P99_MS = 2.0  # ms from a state's publication to the command answering it, p99
+MAX_OVERRUNS_PCT = 0.5  # % of steps: periods the simulator itself skipped
+VERDICT_BANDS_NAMED = 3  # failed bands named in the verdict line (the rest are counted)
 RECORDED_BY_SIMULATOR = ('joint_states', '/clock', 'end_effector')
 SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
 
 
 # ---------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """
+    The realtime health thresholds of the verdict (checked in realtime runs only).
+
+    :param missed_pct: largest share of the plant's realtime steps whose applied command did not
+        answer the state the step started from (% of ``loop_steps``).
+    :param latency_p99_ms: largest p99 of the simulator-side latency from publishing a state to
+        receiving the command that answers it (ms).
+    :param overruns_pct: largest share of skipped periods (% of ``steps``).
+    """
+
+    missed_pct: float = MAX_MISSED_PCT
+    latency_p99_ms: float = MAX_LATENCY_P99_MS
+    overruns_pct: float = MAX_OVERRUNS_PCT
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON form, with the units in the names."""
+        return {'max_missed_pct': self.missed_pct, 'max_latency_p99_ms': self.latency_p99_ms,
+                'max_overruns_pct': self.overruns_pct}
 
 
 @dataclass(frozen=True)
@@ -110,6 +161,7 @@ class DemoOptions:
     :param realtime: realtime priority and busy wait of the simulator.
     :param domain_id: ROS domain of the run.
     :param clock_period: simulation time between two ``/clock`` messages (s).
+    :param thresholds: the realtime health thresholds of the verdict.
     """
 
     scenario: DemoScenario
@@ -121,6 +173,7 @@ class DemoOptions:
     realtime: RealtimeSettings
     domain_id: int
     clock_period: float = CLOCK_PERIOD
+    thresholds: Thresholds = Thresholds()
 
     @property
     def mode(self) -> str:
@@ -137,6 +190,10 @@ class DemoOptions:
         out = node_parameters(self.scenario, self.mode, duration=self.duration,
                               realtime=self.realtime, clock_period=self.clock_period)
         out['recorder']['output'] = str(self.bag)
+        if self.composed and 'realtime_priority' in out['controller']:
+            # One process: the controller would put every thread of it (the executor that
+            # also runs the simulator, and the analysis afterwards) under SCHED_FIFO.
+            out['controller']['realtime_priority'] = 0
         return out
 
     @property
@@ -212,6 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--domain-id', type=int, metavar='ID',
                         help='ROS domain (default: $ROS_DOMAIN_ID, else one picked for the '
                              'run)')
+    parser.add_argument('--max-missed', type=float, metavar='PCT', default=MAX_MISSED_PCT,
+                        help="realtime verdict: largest share of the plant's steps whose "
+                             'command did not answer the state the step started from, in %% '
+                             '(default: %(default)s)')
+    parser.add_argument('--max-latency-p99', type=float, metavar='MS',
+                        default=MAX_LATENCY_P99_MS,
+                        help='realtime verdict: largest p99 of the state-to-command latency at '
+                             'the simulator, in ms (default: %(default)s)')
+    parser.add_argument('--max-overruns', type=float, metavar='PCT', default=MAX_OVERRUNS_PCT,
+                        help='realtime verdict: largest share of skipped periods, in %% of the '
+                             'steps (default: %(default)s)')
     return parser
 
 
@@ -240,13 +308,20 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
         parser.error(f'the ROS domain id must be in 0..232 (got {domain})')
     if not 0.0 <= args.clock_period <= 1.0:
         parser.error(f'--clock-period must be in 0..1 s (got {args.clock_period})')
+    for option, value in (('--max-missed', args.max_missed),
+                          ('--max-latency-p99', args.max_latency_p99),
+                          ('--max-overruns', args.max_overruns)):
+        if not (math.isfinite(value) and value >= 0.0):
+            parser.error(f'{option} must be a finite number >= 0 (got {value})')
+    thresholds = Thresholds(missed_pct=args.max_missed, latency_p99_ms=args.max_latency_p99,
+                            overruns_pct=args.max_overruns)
     output = args.output if args.output is not None else default_output()
     if output.exists():
         parser.error(f'the run folder {output} exists already: choose another --output')
     return DemoOptions(scenario=scenario, duration=args.duration or scenario.duration,
                        lockstep=args.lockstep, composed=args.composed, output=output,
                        figures=not args.no_figures, realtime=realtime, domain_id=domain,
-                       clock_period=args.clock_period)
+                       clock_period=args.clock_period, thresholds=thresholds)
 
 
 # ---------------------------------------------------------------- parameters as arguments
@@ -275,14 +350,18 @@ def parse_summary(text: str) -> dict[str, int]:
     """
     Read the simulator's ``final counts: key=value ...`` line (the last one in ``text``).
 
-    :return: counter name -> value; empty when there is no such line.
+    :return: counter name -> value; empty when there is no such line. A pair whose value is
+        not an integer (``scheduler=normal``, ``nan``) or that has no ``=`` is left out.
     """
     pairs: dict[str, int] = {}
     for line in text.splitlines():
         match = SUMMARY.search(line)
         if match:
-            pairs = {key: int(value) for key, value in
-                     (item.split('=', 1) for item in match['pairs'].split())}
+            pairs = {}
+            for item in match['pairs'].split():
+                key, sep, value = item.partition('=')
+                if sep and re.fullmatch(r'[+-]?\d+', value):
+                    pairs[key] = int(value)
     return pairs
 
 
@@ -350,6 +429,8 @@ class RunResult:
     :param counts: the simulator's final counters (:func:`parse_summary`), if known.
     :param notes: things worth saying about the stop (a node that needed SIGKILL ...).
     :param recorder_ok: the recorder finished the bag itself.
+    :param nice: niceness per node as measured while the run went (``demo``: this process's
+        monitor); None for a node whose process was gone.
     """
 
     ended: bool = False
@@ -358,6 +439,7 @@ class RunResult:
     counts: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     recorder_ok: bool = True
+    nice: dict[str, int | None] = field(default_factory=dict)
 
 
 class StopFlag:
@@ -415,17 +497,39 @@ class NodeProcess:
     :param args: its ``--ros-args ...``.
     :param log: its log file.
     :param env: its environment.
+    :param nice: niceness to add to the process (``nice -n``), 0 for none. ``nice`` executes
+        the node in its place (the process is the node's); without a ``nice`` program the
+        demo raises the niceness of the new process itself, right after starting it.
     """
 
-    def __init__(self, name: str, args: list[str], log: Path, env: Mapping[str, str]) -> None:
+    def __init__(self, name: str, args: list[str], log: Path, env: Mapping[str, str],
+                 nice: int = 0) -> None:
         self.name = name
         self.log = log
         command = [sys.executable, '-m', f'robust_adaptive_control.nodes.{name}_node', *args]
+        nice_program = shutil.which('nice', path=env.get('PATH')) if nice else None
+        if nice_program is not None:
+            command = [nice_program, '-n', str(nice), *command]
         with open(log, 'w', encoding='utf-8') as out:
             out.write('$ ' + ' '.join(command) + '\n')
             out.flush()
             self.popen = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL, env=dict(env))
+        if nice and nice_program is None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.popen.pid,
+                               os.getpriority(os.PRIO_PROCESS, self.popen.pid) + nice)
+            except OSError:
+                pass
+
+    def niceness(self) -> int | None:
+        """Return the process's niceness now (its main thread's), None once it is gone."""
+        if self.poll() is not None:
+            return None
+        try:
+            return os.getpriority(os.PRIO_PROCESS, self.popen.pid)
+        except OSError:
+            return None
 
     def poll(self) -> int | None:
         """Return the exit status, or None while it runs."""
@@ -521,6 +625,28 @@ class MonitorNode(Node):
         super().destroy_node()
 
 
+def lower_own_priority(increment: int) -> int:
+    """
+    Add ``increment`` to the niceness of every thread of this process (the DDS threads too).
+
+    On Linux niceness is per thread (``setpriority(PRIO_PROCESS, 0)`` changes the calling
+    thread only), so each thread in ``/proc/self/task`` is set; threads started later inherit
+    their creator's. It cannot be undone without privileges: call it after the last child that
+    must keep the normal niceness has been started.
+
+    :return: the calling thread's niceness afterwards.
+    """
+    task = Path('/proc/self/task')
+    threads = [int(t) for t in os.listdir(task)] if task.is_dir() else [0]
+    for tid in threads:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid,
+                           min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+        except OSError:  # a thread that has ended, or no permission
+            pass
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def init_context(domain_id: int) -> Context:
     """Initialise a private rclpy context on the run's domain, without signal handlers."""
     context = Context()
@@ -553,7 +679,9 @@ class ProcessRun:
         context = init_context(self.options.domain_id)
         self.monitor = MonitorNode(context=context)
         try:
-            if self._start():
+            started = self._start()
+            self._record_nice()
+            if started:
                 self._watch()
         finally:
             self.progress.close()
@@ -564,7 +692,24 @@ class ProcessRun:
 
     def _launch(self, name: str) -> None:
         self.procs[name] = NodeProcess(name, ros_arguments(name, self.parameters[name]),
-                                       self.options.logs / f'{name}.log', self.env)
+                                       self.options.logs / f'{name}.log', self.env,
+                                       nice=niceness(name, self.options.mode))
+
+    def _lower_monitor(self) -> None:
+        """
+        In realtime, once every node is started, lower this process (the monitor) by 10.
+
+        Not earlier: the simulator and the controller inherit the niceness of this process when
+        they are started, and an unprivileged process cannot lower it again.
+        """
+        if self.options.mode == 'realtime':
+            self.result.nice['demo'] = lower_own_priority(LOW_PRIORITY_NICE)
+
+    def _record_nice(self) -> None:
+        """Measure the niceness of each node's process (the set-up of the report)."""
+        measured = {name: proc.niceness() for name, proc in self.procs.items()}
+        demo = self.result.nice.get('demo', os.getpriority(os.PRIO_PROCESS, 0))
+        self.result.nice = {**measured, 'demo': demo}
 
     def _start(self) -> bool:
         """Start the nodes in order, each group once the previous one is ready."""
@@ -584,6 +729,7 @@ class ProcessRun:
         if not self._wait_until(ready, 'the trajectory and controller nodes'):
             return False
         self._launch('simulator')
+        self._lower_monitor()
         return self._wait_until(lambda: monitor.started, "the simulator's start")
 
     def _wait_until(self, ready: Callable[[], bool], what: str) -> bool:
@@ -758,6 +904,8 @@ class ComposedRun:
                     progress.update(simulator.sim_time, f'step {simulator.step}')
             return trajectory.done or self.stop.is_set
 
+        nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self.result.nice = {**dict.fromkeys(nodes, nice), 'demo': nice}
         simulator.run(executor, until=until)
         self.result.ended = trajectory.done
         self.result.interrupted = self.stop.is_set and not trajectory.done
@@ -767,6 +915,219 @@ class ComposedRun:
         end = time.monotonic() + DRAIN_TIME[self.options.mode]
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=POLL_PERIOD / 10.0)
+
+
+# ---------------------------------------------------------------- the verdict
+
+
+@dataclass(frozen=True)
+class HealthCheck:
+    """
+    One realtime health check of the loop, from the simulator's final counts.
+
+    :param name: ``missed``, ``latency_p99`` or ``overruns``.
+    :param value: the measured figure in ``unit``; None when the simulator did not report it.
+    :param limit: the threshold (same unit); the check passes when ``value <= limit``.
+    :param unit: ``%`` or ``ms``.
+    :param text: the check in words, for the verdict line (``latency p99 11 ms > 2 ms``).
+    :param count: for ``missed`` and ``overruns``, the number of steps behind the share.
+    """
+
+    name: str
+    value: float | None
+    limit: float
+    unit: str
+    text: str
+    count: int | None = None
+
+    @property
+    def measured(self) -> bool:
+        """Whether the simulator reported the figure."""
+        return self.value is not None
+
+    @property
+    def passed(self) -> bool:
+        """Measured and within the threshold."""
+        return self.value is not None and self.value <= self.limit
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return {'name': self.name, 'value': self.value, 'count': self.count,
+                'limit': self.limit, 'unit': self.unit, 'measured': self.measured,
+                'passed': self.passed, 'text': self.text}
+
+
+def _number(value: float) -> str:
+    """Three significant digits, no exponent for the shares and latencies met here."""
+    return f'{value:.3g}' if abs(value) >= 1e-4 or value == 0.0 else f'{value:.1e}'
+
+
+def _check(name: str, label: str, value: float | None, limit: float, unit: str,
+           count: int | None = None) -> HealthCheck:
+    if value is None:
+        return HealthCheck(name, None, limit, unit, f'{label} not measured', count)
+    shown = f'{_number(value)} {unit}'
+    if count is not None:  # a share: show the count, and the share unless it is 0
+        shown = f'{count}' if count == 0 else f'{count} = {shown}'
+    bound = f'{_number(limit)} {unit}'
+    text = (f'{label} {shown} (<= {bound})' if value <= limit
+            else f'{label} {shown} > {bound}')
+    return HealthCheck(name, value, limit, unit, text, count)
+
+
+def _share(part: int | None, whole: int | None) -> float | None:
+    """``100 part / whole`` (%), None when either is unknown or ``whole`` is not positive."""
+    if part is None or whole is None or whole <= 0:
+        return None
+    return 100.0 * part / whole
+
+
+def health_checks(counts: Mapping[str, int], thresholds: Thresholds) -> list[HealthCheck]:
+    """
+    Check the realtime loop's health from the simulator's ``final counts`` (realtime only).
+
+    - missed: ``loop_missed`` (else ``loop_steps - loop_on_time``) in % of ``loop_steps``;
+    - latency p99: ``loop_latency_p99_us`` in ms;
+    - overruns: ``overruns`` in % of ``steps``.
+
+    A key the simulator did not report (an older simulator) gives a check that is not measured,
+    and that fails: the plant could not be checked.
+
+    :param counts: the simulator's final counters (:func:`parse_summary`).
+    :param thresholds: the limits.
+    :return: the three checks, in that order.
+    """
+    loop_steps = counts.get('loop_steps')
+    missed = counts.get('loop_missed')
+    if missed is None and loop_steps is not None and 'loop_on_time' in counts:
+        missed = loop_steps - counts['loop_on_time']
+    missed_share = _share(missed, loop_steps)
+    p99 = counts.get('loop_latency_p99_us')
+    overruns = counts.get('overruns')
+    overrun_share = _share(overruns, counts.get('steps'))
+    return [
+        _check('missed', 'missed', missed_share, thresholds.missed_pct, '%',
+               missed if missed_share is not None else None),
+        _check('latency_p99', 'latency p99', None if p99 is None else p99 / 1000.0,
+               thresholds.latency_p99_ms, 'ms'),
+        _check('overruns', 'overruns', overrun_share, thresholds.overruns_pct, '%',
+               overruns if overrun_share is not None else None),
+    ]
+
+
+_FAILED_OP = {'<': '>=', '<=': '>', '>': '<=', '>=': '<'}
+
+
+def describe_failed_band(result: BandResult) -> str:
+    """Describe a failed band in words: ``error_rms_after_2s 0.012 > 0.002``."""
+    band = result.band
+    if result.value is None:
+        return f'{band.quantity} not measured (needs {band.condition})'
+    value = format_value(result.value)
+    if band.op == 'in':
+        low, high = band.limits
+        return f'{band.quantity} {value} not in [{low:g}, {high:g}]'
+    return f'{band.quantity} {value} {_FAILED_OP[band.op]} {band.limits:g}'
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """
+    The run's verdict: the acceptance bands and, in realtime, the loop's health.
+
+    :param ok: every band passed and every health check passed (none is left unmeasured).
+    :param line: the one line the demo prints last (``demo: PASS  ...`` / ``demo: FAIL  ...``).
+    :param bands: the band results judged (empty: no bands for this duration).
+    :param health: the health checks (empty in lockstep).
+    :param thresholds: the health thresholds.
+    :param reason: for a run that did not complete (a dead node, a stall, an unreadable bag,
+        an interruption), why; None for a completed run.
+    """
+
+    ok: bool
+    line: str
+    bands: tuple[BandResult, ...] = ()
+    health: tuple[HealthCheck, ...] = ()
+    thresholds: Thresholds = Thresholds()
+    reason: str | None = None
+
+    @property
+    def failed_bands(self) -> list[BandResult]:
+        """The bands that did not pass."""
+        return [r for r in self.bands if not r.passed]
+
+    @property
+    def failed_health(self) -> list[HealthCheck]:
+        """The health checks that failed or were not measured."""
+        return [c for c in self.health if not c.passed]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form, for ``metrics.json``."""
+        return {'ok': self.ok, 'line': self.line, 'reason': self.reason,
+                'bands_passed': len(self.bands) - len(self.failed_bands),
+                'bands_total': len(self.bands),
+                'failed_bands': [r.to_dict() for r in self.failed_bands],
+                'health': [c.to_dict() for c in self.health],
+                'failed_health': [c.to_dict() for c in self.failed_health],
+                'thresholds': self.thresholds.to_dict()}
+
+
+def judge(scenario: str, mode: str, bands: list[BandResult] | tuple[BandResult, ...],
+          counts: Mapping[str, int], thresholds: Thresholds = Thresholds()) -> Verdict:
+    """
+    Judge a completed run: its acceptance bands and, in realtime, its loop health.
+
+    The line names the first :data:`VERDICT_BANDS_NAMED` failed bands (value and bound) and
+    every failed health check; a run without bands (a shortened reference) says so and is
+    judged on its health alone; lockstep has no health checks (the loop waits for every
+    answer).
+
+    :param scenario: the scenario name, for the line.
+    :param mode: ``realtime`` or ``lockstep``.
+    :param bands: the band results (:func:`band_results`).
+    :param counts: the simulator's final counters (:func:`parse_summary`); only realtime uses
+        them.
+    :param thresholds: the health thresholds.
+    :return: the verdict; ``verdict.ok`` and ``verdict.line`` are the outcome and its line.
+    """
+    bands = tuple(bands)
+    failed = [r for r in bands if not r.passed]
+    if not bands:
+        band_part = 'no bands for this duration'
+    elif not failed:
+        band_part = f'{len(bands)}/{len(bands)} bands'
+    else:
+        named = [describe_failed_band(r) for r in failed[:VERDICT_BANDS_NAMED]]
+        if len(failed) > VERDICT_BANDS_NAMED:
+            named.append(f'and {len(failed) - VERDICT_BANDS_NAMED} more')
+        band_part = f'{len(failed)} of {len(bands)} bands failed ({", ".join(named)})'
+    health = tuple(health_checks(counts, thresholds)) if mode == 'realtime' else ()
+    unhealthy = [c for c in health if not c.passed]
+    if mode != 'realtime':
+        health_part = f'no realtime health checks in {mode}'
+    else:
+        health_part = ', '.join(c.text for c in (unhealthy or health))
+    ok = not failed and not unhealthy
+    line = f'{PROG}: {"PASS" if ok else "FAIL"}  {scenario} {mode}: {band_part}; {health_part}'
+    return Verdict(ok, line, bands, health, thresholds)
+
+
+def incomplete_verdict(scenario: str, mode: str, reason: str, *, interrupted: bool = False,
+                       thresholds: Thresholds = Thresholds()) -> Verdict:
+    """
+    Return the verdict of a run that did not complete: not judged on bands or health.
+
+    :param reason: why, in a few words (the first clause of the failure).
+    :param interrupted: the run was interrupted (``INTERRUPTED`` instead of ``FAIL``).
+    """
+    word = 'INTERRUPTED' if interrupted else 'FAIL'
+    return Verdict(False, f'{PROG}: {word}  {scenario} {mode}: {reason}; not judged',
+                   thresholds=thresholds, reason=reason)
+
+
+def short_reason(failure: str) -> str:
+    """Return the first clause of a failure (``the controller node died (killed by ...)``)."""
+    return failure.splitlines()[0].split('; ')[0].rstrip(':') if failure else 'failed'
 
 
 # ---------------------------------------------------------------- the report
@@ -803,8 +1164,13 @@ def unrecorded(table: Mapping[str, Mapping[str, int | None]]) -> int | None:
     return sum(max(0, row['published'] - row['recorded']) for row in known)
 
 
-def setup_description(options: DemoOptions) -> dict[str, Any]:
-    """Describe the set-up that ran, for the report and ``metrics.json``."""
+def setup_description(options: DemoOptions,
+                      nice: Mapping[str, int | None] | None = None) -> dict[str, Any]:
+    """
+    Describe the set-up that ran, for the report and ``metrics.json``.
+
+    :param nice: the niceness measured per node (:attr:`RunResult.nice`).
+    """
     spec = options.scenario
     simulator = yaml.safe_load(config_file('simulator').read_text(encoding='utf-8'))
     rate = float(simulator['/**']['ros__parameters']['rate'])
@@ -818,8 +1184,12 @@ def setup_description(options: DemoOptions) -> dict[str, Any]:
              'ros_domain_id': options.domain_id, 'rmw': get_rmw_implementation_identifier(),
              'cpus': os.cpu_count()}
     if options.mode == 'realtime':
+        controller = options.parameters()['controller']
         setup.update(realtime_priority=options.realtime.priority,
-                     busy_wait=options.realtime.busy_wait)
+                     busy_wait=options.realtime.busy_wait,
+                     controller_realtime_priority=controller.get('realtime_priority', 0),
+                     controller_cpu_affinity=controller.get('cpu_affinity', ''))
+    setup['nice'] = dict(nice or {})
     return setup
 
 
@@ -836,12 +1206,31 @@ def describe_setup(setup: Mapping[str, Any], counts: Mapping[str, int]) -> str:
     if setup['mode'] == 'realtime':
         priority = setup['realtime_priority']
         lines.append(
-            f'simulator {"SCHED_FIFO " + str(priority) if priority else "normal scheduler"}, '
+            f'simulator {_scheduler(priority)}, '
             f'busy wait {setup["busy_wait"] * 1e3:g} ms; overruns {counts.get("overruns", "?")}, '
             f'period error p50 / p99 / max {counts.get("period_error_p50_us", "?")} / '
             f'{counts.get("period_error_p99_us", "?")} / '
             f'{counts.get("period_error_max_us", "?")} us')
+        if 'loop_steps' in counts:
+            lines.append(
+                f'loop      {counts["loop_steps"]} steps: {counts.get("loop_on_time", "?")} on '
+                f'time, {counts.get("loop_late", "?")} late, {counts.get("loop_missed", "?")} '
+                f'missed; latency p50 / p99 / max {counts.get("loop_latency_p50_us", "?")} / '
+                f'{counts.get("loop_latency_p99_us", "?")} / '
+                f'{counts.get("loop_latency_max_us", "?")} us; '
+                f'{counts.get("brake_steps", "?")} under the command timeout')
+        affinity = setup.get('controller_cpu_affinity') or ''
+        lines.append(f'controller {_scheduler(setup.get("controller_realtime_priority", 0))}'
+                     + (f', CPUs {affinity}' if affinity else ''))
+    nice = setup.get('nice') or {}
+    if nice:
+        lines.append('nice      ' + ', '.join(
+            f'{name} {"?" if value is None else value}' for name, value in nice.items()))
     return '\n'.join(lines)
+
+
+def _scheduler(priority: int) -> str:
+    return f'SCHED_FIFO {priority}' if priority else 'normal scheduler'
 
 
 def format_counts(table: Mapping[str, Mapping[str, int | None]]) -> str:
@@ -882,11 +1271,37 @@ def finished_bag(options: DemoOptions, result: RunResult) -> Path:
     return recovered
 
 
-def exit_status(result: RunResult) -> int:
-    """Return 0 when the reference ended, 130 after an interruption, 1 after a failure."""
+def exit_status(result: RunResult, verdict: Verdict | None = None) -> int:
+    """
+    Return the exit status of a run.
+
+    0: the reference ended and the verdict (if given) is PASS; 3 (:data:`EXIT_BAD_RUN`): the
+    reference ended but a band or a realtime health check failed; 130 after an interruption;
+    1 after a failure (a dead node, a stall).
+    """
     if result.failure is None and result.ended:
-        return 0
+        return EXIT_OK if verdict is None or verdict.ok else EXIT_BAD_RUN
     return EXIT_INTERRUPTED if result.failure is None and result.interrupted else EXIT_FAILED
+
+
+def run_verdict(options: DemoOptions, result: RunResult, bands: list[BandResult]) -> Verdict:
+    """Return the verdict of a run: :func:`judge` when it completed, else why it did not."""
+    name, mode = options.scenario.name, options.mode
+    if result.failure is not None:
+        return incomplete_verdict(name, mode, short_reason(result.failure),
+                                  thresholds=options.thresholds)
+    if not result.ended:
+        reason = ('interrupted before the reference ended' if result.interrupted
+                  else 'the reference did not end')
+        return incomplete_verdict(name, mode, reason, interrupted=result.interrupted,
+                                  thresholds=options.thresholds)
+    return judge(name, mode, bands, result.counts, options.thresholds)
+
+
+def print_verdict(verdict: Verdict) -> None:
+    """Print the verdict line on standard output, after everything else."""
+    sys.stderr.flush()
+    print(verdict.line, flush=True)
 
 
 def print_notes(result: RunResult) -> None:
@@ -923,11 +1338,12 @@ def report(options: DemoOptions, result: RunResult) -> int:
     """
     Analyse the bag, print the report, write ``metrics.json`` and the figures.
 
-    :return: the exit status (:func:`exit_status`; 1 too when the bag cannot be analysed).
+    :return: the exit status (:func:`exit_status`: 0 PASS, 3 a band or a realtime health
+        check failed, 1 a failure, and when the bag cannot be analysed, 130 interrupted).
     """
     if result.failure is not None:
         print(f'{PROG}: error: {result.failure}', file=sys.stderr)
-    setup = setup_description(options)
+    setup = setup_description(options, result.nice)
     record: dict[str, Any] = {**setup, 'ended': result.ended, 'failure': result.failure,
                               'notes': result.notes, 'simulator_counts': result.counts}
     try:
@@ -937,22 +1353,31 @@ def report(options: DemoOptions, result: RunResult) -> int:
     except (BagError, ValueError, OSError) as err:
         print_notes(result)
         print(f'{PROG}: error: the bag {options.bag} cannot be analysed: {err}', file=sys.stderr)
+        verdict = (run_verdict(options, result, []) if result.failure is not None else
+                   incomplete_verdict(options.scenario.name, options.mode,
+                                      'the bag cannot be analysed',
+                                      thresholds=options.thresholds))
+        record['verdict'] = verdict.to_dict()
         write_json(options.output / 'metrics.json', {options.scenario.name: record})
+        print_verdict(verdict)
         return EXIT_FAILED
     print_notes(result)
     for warning in log.warnings:
         print(f'{PROG}: warning: {bag}: {warning}', file=sys.stderr)
     table = published_and_recorded(result.counts, recorded)
     bands = band_results(options, log, metrics)
+    verdict = run_verdict(options, result, bands)
     record.update(metrics)
     record.update(bag=str(bag), published_and_recorded=table,
-                  unrecorded_messages=unrecorded(table), bands=[r.to_dict() for r in bands])
+                  unrecorded_messages=unrecorded(table), bands=[r.to_dict() for r in bands],
+                  verdict=verdict.to_dict())
     print_report(options, setup, result, metrics, table, bands)
     figures = write_figures(options, log)
     write_json(options.output / 'metrics.json', {options.scenario.name: record})
     print(f'\n{PROG}: wrote {options.output}: bag {bag.name}/, metrics.json, '
           f'{len(figures)} figures in figures/, node logs in logs/')
-    return exit_status(result)
+    print_verdict(verdict)
+    return exit_status(result, verdict)
 
 
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
@@ -991,8 +1416,9 @@ def main(argv: list[str] | None = None) -> int:
     Run ``demo``.
 
     :param argv: arguments without the program name; default ``sys.argv[1:]``.
-    :return: 0 on success, 1 when a node died or the run failed, 130 when interrupted;
-        argparse exits with 2 on bad arguments.
+    :return: 0 on success (verdict PASS), 1 when a node died, the run stalled or the bag could
+        not be analysed, 3 when the run completed but a band or a realtime health check failed,
+        130 when interrupted; argparse exits with 2 on bad arguments.
     """
     return run_demo(parse_options(argv))
 

@@ -28,8 +28,10 @@ simulator; a lockstep run has no age (0) and only its stamps count.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 import math
+from typing import Any
 from typing import NamedTuple
 
 import numpy as np
@@ -61,7 +63,7 @@ class TimingSettings:
     late_missed: int = 3
     stale_age: float = 0.02
     stall_gap: float = 0.05
-    rejoin_time: float = 0.5
+    rejoin_time: float = 1.25
     torque_rate: float = 200.0
 
     def __post_init__(self) -> None:
@@ -280,3 +282,66 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     v = planar_arm.jacobian(arm, qa) @ np.asarray(qd, dtype=float)
     return Rejoin(t, duration, (float(p[0]), float(p[1])), (float(v[0]), float(v[1])),
                   reference)
+
+
+class LatePolicy:
+    """
+    The safe actions of a state's :class:`TimingVerdict` around one step of a law.
+
+    - ``late`` and ``resume`` states, and every state while a rejoin lasts, are answered with
+      the adaptation frozen (``law.frozen`` for that step only; a user's freeze is kept);
+    - ``resume`` starts a rejoin (:func:`start_rejoin`): the reference is blended from the
+      present state for ``rejoin_time``, and meanwhile each torque may change by at most
+      ``torque_rate`` dt per step elapsed, starting from zero at the resume.
+
+    :param law: the law (any of this package's).
+    :param settings: thresholds and rejoin settings.
+    """
+
+    def __init__(self, law: object, settings: TimingSettings) -> None:
+        self.law = law
+        self.settings = settings
+        self.rejoin: Rejoin | None = None
+        self.rejoin_until = -math.inf
+        self.sent: tuple[float, ...] | None = None
+        self.rate_limited = 0
+
+    def rejoining(self, t: float) -> bool:
+        """Return True while the rejoin started at the last stall lasts at ``t``."""
+        return t < self.rejoin_until
+
+    def answer(self, verdict: TimingVerdict, t: float, q: tuple[float, ...],
+               qd: tuple[float, ...], reference: Reference,
+               run: Callable[[Reference], Any]) -> tuple[Any, tuple[float, ...]]:
+        """
+        Run ``run(reference)`` (one law step) under the actions of ``verdict``.
+
+        :return: the law's StepResult and the command to send (rate limited while rejoining).
+        """
+        kind = verdict.kind
+        s = self.settings
+        if kind is RESUME:
+            self.rejoin = start_rejoin(self.law, t, q, qd, reference, s.rejoin_time)
+            self.rejoin_until = t + s.rejoin_time
+            self.sent = None
+        rejoining = t < self.rejoin_until
+        if rejoining and self.rejoin is not None:
+            reference = self.rejoin.wrap(reference)
+        law = self.law
+        freeze = kind is not FRESH or rejoining
+        if freeze:
+            frozen = law.frozen
+            law.frozen = True
+        try:
+            result = run(reference)
+        finally:
+            if freeze:
+                law.frozen = frozen
+        command = result.command
+        if rejoining:
+            previous = self.sent if self.sent is not None else (0.0,) * len(command)
+            step = s.torque_rate * s.dt * min(1 + verdict.missed, 1000)
+            command, limited = rate_limited(command, previous, step)
+            self.rate_limited += limited
+        self.sent = command
+        return result, command

@@ -37,8 +37,10 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.executors import Executor
 from rclpy.experimental import EventsExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.task import Future
+from robust_adaptive_control.control import timing
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.cartesian import CartesianGains
 from robust_adaptive_control.control.failover import DetectorSettings
@@ -46,20 +48,26 @@ from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.pd import PdJointGains
 from robust_adaptive_control.control.registry import make_law
+from robust_adaptive_control.control.timing import LatePolicy
+from robust_adaptive_control.control.timing import StateTiming
+from robust_adaptive_control.control.timing import TimingSettings
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.nodes import scheduling
 from robust_adaptive_control.nodes.conversions import FAILED_JOINTS_KEY
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
+from robust_adaptive_control.nodes.conversions import NS_PER_S
 from robust_adaptive_control.nodes.conversions import parse_failed_joints
+from robust_adaptive_control.nodes.conversions import tag_command
 from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import running
 from robust_adaptive_control.nodes.params import ValidatedParameters
+from robust_adaptive_control.nodes.qos import NEWEST_STATE_QOS
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
-from robust_adaptive_control.nodes.qos import STATE_QOS
 from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
@@ -85,6 +93,9 @@ SPIN_PERIOD = 0.5  # s, longest time in C++ between two context checks
 WATCHDOG_PERIOD = 0.02  # s, steady clock: staleness and reference-timeout checks
 DIAGNOSTICS_PERIOD = 1.0  # s, steady clock
 THROTTLE = 1.0  # s between two log lines on one topic
+LATE_LOG_PERIOD = 10.0  # s between two log lines on late or stale states (diagnostics count all)
+FRESH_VERDICT = timing.TimingVerdict(timing.FRESH, 0.0, 0)
+TOTAL_KEYS = ('steps', 'late', 'stale', 'old', 'stalls', 'missed', 'rejected')
 PRUNE_MARGIN = 1.0  # s of reference kept behind the newest answered stamp
 _NOMINAL = nominal_arm('default')
 
@@ -184,6 +195,28 @@ TABLE = [
               constraints='one of stop, shrink, continue'),
     ParamSpec('failover.brake_gain', 0.1, 'failover: joint damping while braking, tau = '
               "-brake_gain q' (N m s/rad), > 0", range=(0.0, 1e6)),
+    ParamSpec('late.age', 0.003, 'realtime: a state older than this (beyond the fastest recent '
+              'delivery) is late: answered with the adaptation frozen for that step (s)',
+              range=(1e-6, 10.0)),
+    ParamSpec('late.missed', 3, 'a state after this many missed steps is late (-)',
+              range=(1, 1000000)),
+    ParamSpec('late.stale_age', 0.02, 'realtime: a state read after missed steps and older than '
+              'this is stale and never answered (s), >= late.age', range=(1e-6, 10.0)),
+    ParamSpec('late.stall_gap', 0.05, 'a gap of this much simulation time since the last '
+              'answered state is a stall: the answer rejoins the reference from the present '
+              'state (s), > 2 dt', range=(1e-6, 3600.0)),
+    ParamSpec('late.rejoin_time', 1.25, 'after a stall: blend from the present state back to '
+              'the planned reference over this long, adaptation frozen and torque rate '
+              'limited meanwhile (s)', range=(1e-3, 60.0)),
+    ParamSpec('late.torque_rate', 200.0, 'torque rate limit while rejoining (N m/s), starting '
+              'from zero torque at the resume', range=(1e-3, 1e9)),
+    ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of every thread of the process, '
+              '1 .. 99 (needs root or an rtprio limit; refused: a warning, normal priority); 0 '
+              'keeps the normal scheduler. The demo uses one less than the simulator',
+              read_only=True, range=(0, 99)),
+    ParamSpec('cpu_affinity', '', "CPUs of every thread of the process, e.g. '1' or '0,1'; '' "
+              'keeps the CPU set', read_only=True,
+              constraints='comma-separated CPU numbers this process may use, or empty'),
     ParamSpec('pd.kp', 5.0, 'joint pd: proportional gain k_p (N m/rad), >= 0', range=(0.0, 1e6)),
     ParamSpec('pd.kd', 0.6, 'joint pd: derivative gain k_d (N m s/rad), >= 0', range=(0.0, 1e6)),
 ]
@@ -305,6 +338,8 @@ class ControllerSetup(NamedTuple):
     law: ControlLaw
     model: str
     gains: dict[str, Any]
+    timing: TimingSettings
+    cpus: tuple[int, ...] = ()
 
 
 def build_setup(p: Mapping[str, Any]) -> ControllerSetup:
@@ -315,7 +350,15 @@ def build_setup(p: Mapping[str, Any]) -> ControllerSetup:
     """
     check_all_gains(p)
     model = resolve_model(p['law'], p['model'])
-    return ControllerSetup(build_law(p), model, law_gains(p['law'], model, p))
+    return ControllerSetup(build_law(p), model, law_gains(p['law'], model, p),
+                           timing_settings(p), scheduling.parse_cpus(p['cpu_affinity']))
+
+
+def timing_settings(p: Mapping[str, Any]) -> TimingSettings:
+    """Build the late-state thresholds of the ``late.*`` parameters (the core validates)."""
+    return TimingSettings(dt=p['dt'], late_age=p['late.age'], late_missed=p['late.missed'],
+                          stale_age=p['late.stale_age'], stall_gap=p['late.stall_gap'],
+                          rejoin_time=p['late.rejoin_time'], torque_rate=p['late.torque_rate'])
 
 
 class _Pending(NamedTuple):
@@ -324,6 +367,7 @@ class _Pending(NamedTuple):
     q: tuple[float, ...]
     qd: tuple[float, ...]
     effort: tuple[float, ...] | None = None  # failover only: applied efforts, joint order
+    timing: timing.TimingVerdict | None = None  # the state's class (control/timing.py)
 
 
 class _Counters:
@@ -336,6 +380,11 @@ class _Counters:
         self.rejected = 0
         self.held = 0
         self.warnings = 0
+        self.late = 0
+        self.stale = 0
+        self.old = 0
+        self.stalls = 0
+        self.missed = 0
 
 
 class ControllerNode(Node):
@@ -359,6 +408,9 @@ class ControllerNode(Node):
         self._setup_reference()
         self._counters = _Counters()
         self._total_steps = 0
+        self._totals = dict.fromkeys(TOTAL_KEYS, 0)
+        self._timing = StateTiming(self.params.config.timing)
+        self._late = LatePolicy(self.law, self.params.config.timing)
         self._last_t = float('-inf')
         self._answered: tuple[int, int] | None = None
         self._pending: _Pending | None = None
@@ -376,6 +428,8 @@ class ControllerNode(Node):
     def _reconfigure(self, setup: ControllerSetup, changed: frozenset[str]) -> None:
         """Hand accepted gains to the running law (next step on; estimates stay)."""
         self.law.set_gains(setup.gains)
+        self._timing.settings = setup.timing
+        self._late.settings = setup.timing
         if self._failover:
             self.law.brake_gain = self._values['failover.brake_gain']
         self._apply_timeouts()
@@ -393,8 +447,10 @@ class ControllerNode(Node):
         self._n = len(self._joint_names)
         self._order_cache: dict[tuple[str, ...], tuple[int, ...]] = {}
         self._dt = self._values['dt']
-        self._zero = float64_array_message(self.law.n_commands)
-        self._command = float64_array_message(self.law.n_commands)
+        # Safety zeros answer no state (tag 'none'): a lockstep simulator never steps on them,
+        # a realtime one applies its own timeout policy instead (docs/simulator.md).
+        self._zero = float64_array_message(self.law.n_commands, tagged=True)
+        self._command = float64_array_message(self.law.n_commands, tagged=True)
         self._state_msg = JointState(name=list(self.law.signal_names))
 
     def _setup_reference(self) -> None:
@@ -410,7 +466,7 @@ class ControllerNode(Node):
         self._state_pub = self.create_publisher(JointState, '~/state', STATE_PUBLISHER_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # Raw: reading the CDR bytes costs about 3 us, rclpy's deserialization about 25 us.
-        self.create_subscription(JointState, 'joint_states', self._on_state, STATE_QOS,
+        self.create_subscription(JointState, 'joint_states', self._on_state, NEWEST_STATE_QOS,
                                  raw=True)
         # Raw: a 101-point window costs about 2 ms to deserialize into Python objects and
         # about 0.2 ms to read straight from CDR (nodes/reference_conversions.py).
@@ -451,12 +507,43 @@ class ControllerNode(Node):
         if not isfinite(sum(q) + sum(qd)):
             self._reject(key, self._value_problem(q, qd))
             return
+        t = sec + nanosec * 1e-9
+        verdict = self._timing.observe(t, now)
+        kind = verdict.kind
+        if kind is not timing.FRESH and not self._untimely(key, t, verdict):
+            return
         if self._failover:
-            self._pending = _Pending(key, sec + nanosec * 1e-9, q, qd,
-                                     self._efforts(effort, order))
+            self._pending = _Pending(key, t, q, qd, self._efforts(effort, order), verdict)
         else:
-            self._pending = _Pending(key, sec + nanosec * 1e-9, q, qd)
+            self._pending = _Pending(key, t, q, qd, None, verdict)
         self._try_answer(now)
+
+    def _untimely(self, key: tuple[int, int], t: float, verdict: timing.TimingVerdict) -> bool:
+        """Count and log a state that is not fresh; return whether it is still answered."""
+        counters, kind = self._counters, verdict.kind
+        counters.missed += verdict.missed
+        if kind is timing.OLD:
+            counters.old += 1
+            self._log('old', f'joint_states stamped t = {t:.6f} s ignored: not after the '
+                      f'newest state read (t = {self._timing.last_t:.6f} s); '
+                      f'{self._totals["old"] + counters.old} so far', period=THROTTLE)
+            return False
+        if kind is timing.STALE:
+            counters.stale += 1
+            self._log('stale state', f'state at t = {t:.6f} s not answered: '
+                      f'{verdict.age * 1e3:.1f} ms old after {verdict.missed} missed step(s) '
+                      f'(late.stale_age {self._timing.settings.stale_age * 1e3:g} ms); a newer '
+                      'one is on its way',
+                      period=LATE_LOG_PERIOD)
+            return False
+        if kind is timing.RESUME:
+            counters.stalls += 1
+            return True
+        counters.late += 1
+        self._log('late', f'late state at t = {t:.6f} s ({verdict.age * 1e3:.2f} ms old, '
+                  f'{verdict.missed} missed step(s)): answered with the adaptation frozen; late '
+                  f'states are counted in diagnostics', period=LATE_LOG_PERIOD)
+        return True
 
     def _try_answer(self, now: float) -> None:
         if not self._command_pub.get_subscription_count():
@@ -479,14 +566,26 @@ class ControllerNode(Node):
         self._answer_held(pending)
 
     def _answer(self, pending: _Pending, reference: Callable) -> None:
+        verdict = pending.timing or FRESH_VERDICT
+        if verdict.kind is timing.RESUME:
+            self._log_resume(pending)
         if self._failover:
-            result = self._failover_step(pending, reference)
+            def run(ref: Callable) -> Any:
+                return self._failover_step(pending, ref)
         else:
-            try:
-                result = self.law.step(pending.t, pending.q, pending.qd, reference)
-            except ValueError:  # a catch-up after missed steps reached before the buffered span
-                result = self.law.step(pending.t, pending.q, pending.qd, self._clamped)
-        self._command_pub.publish(fill_float64_array(self._command, result.command))
+            def run(ref: Callable) -> Any:
+                try:
+                    return self.law.step(pending.t, pending.q, pending.qd, ref)
+                except ValueError:  # a catch-up after missed steps reached before the span
+                    return self.law.step(pending.t, pending.q, pending.qd, self._clamped)
+        try:
+            result, command = self._late.answer(verdict, pending.t, pending.q, pending.qd,
+                                                reference, run)
+        except ValueError:  # a rejoin starting where the reference does not cover t
+            result, command = self._late.answer(verdict, pending.t, pending.q, pending.qd,
+                                                self._clamped, run)
+        tag_command(self._command, pending.key[0] * NS_PER_S + pending.key[1])
+        self._command_pub.publish(fill_float64_array(self._command, command))
         state = self._state_msg
         state.header.stamp.sec, state.header.stamp.nanosec = pending.key
         state.position = array('d', result.values)
@@ -547,6 +646,15 @@ class ControllerNode(Node):
             self._on_switches(law.switches[self._switches:])
             self._switches = len(law.switches)
         return result
+
+    def _log_resume(self, pending: _Pending) -> None:
+        settings = self._late.settings
+        gap = (pending.timing.missed + 1) * settings.dt
+        self.get_logger().warning(
+            f'resumed after a gap of {gap:.3f} s (late.stall_gap {settings.stall_gap:g} s) at t '
+            f'= {pending.t:.3f} s: rejoining the reference from the present state over '
+            f'{settings.rejoin_time:g} s, adaptation frozen and torque rate limited to '
+            f'{settings.torque_rate:g} N m/s meanwhile')
 
     def _on_switches(self, switches: Sequence[Any]) -> None:
         names = self._joint_names
@@ -702,14 +810,14 @@ class ControllerNode(Node):
     def _publish_zero(self) -> None:
         self._command_pub.publish(self._zero)
 
-    def _log(self, topic: str, text: str, error: bool = False) -> None:
+    def _log(self, topic: str, text: str, error: bool = False, period: float = THROTTLE) -> None:
         """
-        Log a warning (or an error) at most once per THROTTLE s per ``topic``; count it.
+        Log a warning (or an error) at most once per ``period`` s per ``topic``; count it.
 
         rclpy's own throttle keys on the call site, which would let one topic hide another.
         """
         now = monotonic()
-        if now - self._logged.get(topic, float('-inf')) < THROTTLE:
+        if now - self._logged.get(topic, float('-inf')) < period:
             return
         self._logged[topic] = now
         self._counters.warnings += 1
@@ -769,6 +877,9 @@ class ControllerNode(Node):
         self._last_diag = now
         counters, self._counters = self._counters, _Counters()
         self._total_steps += counters.steps
+        totals = self._totals
+        for key in TOTAL_KEYS:
+            totals[key] += getattr(counters, key, 0)
         level, message = self._status(counters)
         steps = counters.steps
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: control loop',
@@ -782,6 +893,13 @@ class ControllerNode(Node):
             'rejected_states': str(counters.rejected), 'held_reference_steps': str(counters.held),
             'warnings': str(counters.warnings), 'frozen': str(self.law.frozen).lower(),
             'reference_span': str(self._buffer.span),
+            'late_states': str(totals['late']), 'stale_states': str(totals['stale']),
+            'old_states': str(totals['old']), 'stalls': str(totals['stalls']),
+            'missed_steps': str(totals['missed']),
+            'rate_limited_steps': str(self._late.rate_limited),
+            'state_age_max_ms': f'{self._timing.max_age * 1e3:.3f}',
+            'realtime_clock': str(self._timing.realtime_clock).lower(),
+            'rejoining': str(self._late.rejoining(self._latest_t())).lower(),
         }
         if self._failover:
             law = self.law
@@ -793,6 +911,36 @@ class ControllerNode(Node):
         diag = DiagnosticArray(status=[status])
         diag.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(diag)
+
+    def _latest_t(self) -> float:
+        last = self._timing.last_t
+        return float('-inf') if last is None else last
+
+    def totals(self) -> dict[str, int]:
+        """Return the counts since the start: steps, late/stale/old states, stalls, missed."""
+        counters = self._counters
+        out = {key: self._totals[key] + getattr(counters, key) for key in TOTAL_KEYS}
+        out['rate_limited'] = self._late.rate_limited
+        out['state_age_max_us'] = round(self._timing.max_age * 1e6)
+        return out
+
+    def summary(self) -> str:
+        """Return :meth:`totals` as ``key=value`` pairs (logged when the node stops)."""
+        return ' '.join(f'{key}={value}' for key, value in self.totals().items())
+
+    def apply_scheduling(self) -> None:
+        """Apply ``realtime_priority`` and ``cpu_affinity`` to every thread of the process."""
+        priority = self._values['realtime_priority']
+        cpus = self.params.config.cpus
+        if priority == 0 and not cpus:
+            return
+        applied = scheduling.apply_scheduling(priority, cpus)
+        if applied.problem is not None:
+            self.get_logger().warning(
+                f'realtime_priority {priority}, cpu_affinity {list(cpus)}: refused '
+                f'({applied.problem}); the controller runs with normal scheduling')
+            return
+        self.get_logger().info(f'controller: {applied.description} (every thread)')
 
     def _status(self, counters: _Counters) -> tuple[bytes, str]:
         if counters.rejected:
@@ -834,11 +982,17 @@ def spin_frozen(node: Node, executor: Executor) -> None:
     future that never completes keeps the event loop in C++ for ``SPIN_PERIOD`` at a time;
     SIGINT/SIGTERM set the stop flag of :mod:`.params`, seen within that period.
     """
+    if isinstance(node, ControllerNode):
+        node.apply_scheduling()
     gc.collect()
     gc.freeze()
     never = Future()
-    while running(node):
-        executor.spin_until_future_complete(never, timeout_sec=SPIN_PERIOD)
+    try:
+        while running(node):
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_PERIOD)
+    finally:
+        if isinstance(node, ControllerNode):
+            get_logger(f'{node.get_name()}.summary').info(f'final counts: {node.summary()}')
 
 
 def main(args: list[str] | None = None) -> int:

@@ -15,6 +15,12 @@ from rclpy.qos import ReliabilityPolicy
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+# The controller's reader of joint_states keeps only the newest state: in realtime a state that
+# waited behind another one is already history (the plant moved on), so a backlog is never
+# answered; in lockstep only one state is in flight at a time anyway.
+NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
 # The simulator's own state publishers keep a deeper history than a subscriber needs: a reliable
 # keep-last writer discards samples a slow reader has not acknowledged once its history is full,
 # so a recorder that stalls for 30 ms (measured in the demo's lockstep runs on 2 CPUs, 1300

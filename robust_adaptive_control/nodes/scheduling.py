@@ -98,3 +98,19 @@ def restore_scheduling(done: Scheduling) -> None:
             continue
     done.description = 'normal'
 
+
+def parse_cpus(text: str) -> tuple[int, ...]:
+    """
+    Read ``cpu_affinity``: comma-separated CPU numbers ('' for none), checked against the CPUs.
+
+    :raises ValueError: for a malformed list or a CPU this process may not use.
+    """
+    text = str(text).strip()
+    if not text:
+        return ()
+    try:
+        cpus = tuple(int(part) for part in text.split(','))
+    except ValueError:
+        raise ValueError(f"cpu_affinity must be comma-separated CPU numbers such as '1' or "
+                         f"'0,1' (got {text!r})") from None
+    return check_cpus(cpus)

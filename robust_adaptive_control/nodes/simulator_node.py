@@ -208,6 +208,11 @@ def parameter_table() -> list[ParamSpec]:
                   'simulation time of the scheduled failure (s): the actuator fails before the '
                   'step from state round(failure.time * rate); a time already passed when set '
                   'fails it at once (before the step from the current state)', range=(0.0, 1e6)),
+        ParamSpec('stop_time', 0.0,
+                  'simulation time at which the run ends (s): the state of step '
+                  'round(stop_time * rate) is the last one, the simulator then only serves '
+                  'its services and status until it is stopped; 0 runs until stopped',
+                  read_only=True, range=(0.0, 1e6)),
         ParamSpec('publish_end_effector', True,
                   'publish the tip position on end_effector (arm only)', read_only=True),
         ParamSpec('frame_id', 'base_link', 'frame of the end_effector point (the arm base)',
@@ -276,6 +281,7 @@ class SimulatorConfig:
     failure_joint: int | None = None
     failure_time: float = 0.0
     timeout_policy: str = 'brake'
+    stop_time: float = 0.0
     brake_gain: float = 2.0
     cpus: tuple[int, ...] = ()
 
@@ -313,8 +319,9 @@ class SimulatorConfig:
             failure_joint=_failure_joint(values, physics, names),
             failure_time=float(values['failure.time']),
             timeout_policy=_choice(values, 'timeout_policy', TIMEOUT_POLICIES),
+            stop_time=float(values['stop_time']),
             brake_gain=float(values['timeout_brake_gain']),
-            cpus=parse_cpus(values['cpu_affinity']))
+            cpus=scheduling.parse_cpus(values['cpu_affinity']))
         config.make_plant()
         return config
 
@@ -332,6 +339,11 @@ class SimulatorConfig:
     def failure_step(self) -> int | None:
         """Step k before whose step the scheduled failure happens (None: none scheduled)."""
         return None if self.failure_joint is None else round(self.failure_time * self.rate)
+
+    @property
+    def stop_step(self) -> int | None:
+        """The last step of the run (``stop_time``), None to run until stopped."""
+        return round(self.stop_time * self.rate) if self.stop_time > 0.0 else None
 
     @property
     def hold_steps(self) -> int:
@@ -388,23 +400,6 @@ def _joint_parts(values: Mapping[str, Any]) -> tuple[SpaceJointParams, tuple[str
     return (physics, _names((values['joint.joint_name'],), 1, 'joint.joint_name'),
             (float(values['joint.initial_position']),),
             (float(values['joint.initial_velocity']),))
-
-
-def parse_cpus(text: str) -> tuple[int, ...]:
-    """
-    Read ``cpu_affinity``: comma-separated CPU numbers ('' for none), checked against the CPUs.
-
-    :raises ValueError: for a malformed list or a CPU this process may not use.
-    """
-    text = str(text).strip()
-    if not text:
-        return ()
-    try:
-        cpus = tuple(int(part) for part in text.split(','))
-    except ValueError:
-        raise ValueError(f"cpu_affinity must be comma-separated CPU numbers such as '1' or "
-                         f"'0,1' (got {text!r})") from None
-    return scheduling.check_cpus(cpus)
 
 
 def tip_function(arm: PlanarArmParams) -> Callable[[Sequence[float]], tuple[float, float]]:
@@ -535,6 +530,7 @@ class SimulatorNode(Node):
         self._init_messages(config)
         self._policy = config.timeout_policy
         self._brake_gain = config.brake_gain
+        self._stop_step = config.stop_step
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command,
                                  COMMAND_QOS)
@@ -574,6 +570,11 @@ class SimulatorNode(Node):
     def sim_time(self) -> float:
         """The simulation time of the current state, t_k = k dt (s)."""
         return self._plant.t
+
+    @property
+    def ended(self) -> bool:
+        """True once the state of step ``round(stop_time * rate)`` is published."""
+        return self._stop_step is not None and self._plant.k >= self._stop_step
 
     @property
     def ready(self) -> bool:
@@ -676,7 +677,8 @@ class SimulatorNode(Node):
             return
         self.accepted += 1
         if self._lockstep:
-            self._advance(tuple(values))
+            if not self.ended:
+                self._advance(tuple(values))
             return
         slot = step % ANSWER_RING
         if self._published_k[slot] == step:
@@ -867,6 +869,12 @@ class SimulatorNode(Node):
                 executor.spin_once(timeout_sec=START_CHECK_PERIOD)
             if self._ready:
                 self._run_realtime(executor, done)
+            if self.ended:
+                self.get_logger().info(
+                    f'stop_time reached: the run ended at t = {self._plant.t:.3f} s (step '
+                    f'{self._plant.k}); serving status and services until stopped')
+                while params.running(self) and not done():
+                    executor.spin_once(timeout_sec=0.1)
         finally:
             # After a SIGINT the context is gone and the node's logger could not publish to
             # /rosout any more: log under a name that is not a node's.
@@ -905,7 +913,7 @@ class SimulatorNode(Node):
         try:
             applied = self._raise_priority()
             self._anchor()
-            while params.running(self) and not done():
+            while params.running(self) and not done() and not self.ended:
                 self._realtime_step(executor)
         finally:
             if applied is not None:

@@ -1,0 +1,211 @@
+"""Tests of control/timing.py: state ages and verdicts, the rejoin blend, stall runs headless."""
+
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+from robust_adaptive_control.control import timing
+from robust_adaptive_control.control.mrac import MracLaw
+from robust_adaptive_control.control.timing import _quintic_decay
+from robust_adaptive_control.control.timing import LatePolicy
+from robust_adaptive_control.control.timing import Rejoin
+from robust_adaptive_control.control.timing import start_rejoin
+from robust_adaptive_control.control.timing import StateTiming
+from robust_adaptive_control.control.timing import TimingSettings
+from robust_adaptive_control.control.timing import TimingVerdict
+from robust_adaptive_control.dynamics import planar_arm
+from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.scenarios import build_plant
+from robust_adaptive_control.scenarios import build_reference
+from robust_adaptive_control.scenarios import get_scenario
+
+DT = 1e-3
+
+
+def test_quintic_decay_meets_its_six_boundary_conditions():
+    T, d0, v0 = 0.5, 0.3, -1.2
+    assert _quintic_decay(0.0, T, d0, v0) == pytest.approx((d0, v0, 0.0), abs=1e-12)
+    assert _quintic_decay(T, T, d0, v0) == (0.0, 0.0, 0.0)
+    assert _quintic_decay(T * (1 - 1e-9), T, d0, v0) == pytest.approx((0.0, 0.0, 0.0),
+                                                                        abs=1e-6)
+    # Rate and acceleration are the derivatives of the value (central differences).
+    h = 1e-6
+    for tau in (0.05, 0.2, 0.41):
+        d, dd, ddd = _quintic_decay(tau, T, d0, v0)
+        lo, hi = _quintic_decay(tau - h, T, d0, v0), _quintic_decay(tau + h, T, d0, v0)
+        assert dd == pytest.approx((hi[0] - lo[0]) / (2 * h), rel=1e-6)
+        assert ddd == pytest.approx((hi[1] - lo[1]) / (2 * h), rel=1e-6)
+
+
+def test_rejoin_starts_at_the_present_state_and_ends_on_the_plan():
+    def plan(t):
+        return (0.2 * math.cos(t), 0.2 * math.sin(t)), (-0.2 * math.sin(t), 0.2 * math.cos(t)), \
+            (-0.2 * math.cos(t), -0.2 * math.sin(t))
+
+    rejoin = Rejoin(1.0, 0.5, (0.1, -0.3), (0.0, 0.0), plan)
+    blended = rejoin.wrap(plan)
+    p, v, a = blended(1.0)
+    assert_allclose(p, (0.1, -0.3), atol=1e-15)
+    assert_allclose(v, (0.0, 0.0), atol=1e-15)
+    assert_allclose(a, plan(1.0)[2], atol=1e-15)  # d''(0) = 0: the plan's acceleration
+    assert blended(1.5) == plan(1.5) and blended(2.0) == plan(2.0)
+    assert rejoin.active(1.49) and not rejoin.active(1.5)
+
+
+def test_rejoin_of_a_scalar_reference():
+    rejoin = Rejoin(0.0, 1.0, (0.4,), (0.1,), lambda t: (t, 1.0, 0.0))
+    p, v, a = rejoin.wrap(lambda t: (t, 1.0, 0.0))(0.0)
+    assert (p, v, a) == pytest.approx((0.4, 0.1, 0.0))
+
+
+def feed(timing_, k0, k1, lag=0.0, t_wall0=100.0):
+    """States k0..k1-1 read in real time with a constant transport lag; the last verdict."""
+    verdict = None
+    for k in range(k0, k1):
+        verdict = timing_.observe(k * DT, t_wall0 + k * DT + lag)
+    return verdict
+
+
+def test_fresh_late_stale_resume_and_old_states():
+    s = TimingSettings(dt=DT)
+    st = StateTiming(s)
+    assert feed(st, 0, 600, lag=2e-4).kind == timing.FRESH
+    assert st.realtime_clock
+    # 5 ms more transport delay than the fastest recent delivery: late (> 3 ms), answered.
+    v = st.observe(600 * DT, 100.0 + 600 * DT + 2e-4 + 5e-3)
+    assert (v.kind, v.missed) == (timing.LATE, 0) and v.age == pytest.approx(5e-3, abs=1e-9)
+    # Three missed steps (late_missed): late even when delivered at once.
+    v = st.observe(604 * DT, 100.0 + 604 * DT + 2e-4)
+    assert (v.kind, v.missed) == (timing.LATE, 3)
+    # After missed steps and 30 ms old (> stale_age 20 ms): never answered; the gap stays open.
+    v = st.observe(610 * DT, 100.0 + 610 * DT + 2e-4 + 0.03)
+    assert v.kind == timing.STALE and st.last_t == pytest.approx(604 * DT)
+    # A duplicate or an older stamp: old.
+    assert st.observe(604 * DT, 100.7).kind == timing.OLD
+    assert st.observe(500 * DT, 100.7).kind == timing.OLD
+    # 2 s of nothing, then the newest state, fresh in age: a stall, rejoin.
+    v = st.observe(2.604, 100.0 + 2.604 + 2e-4)
+    assert (v.kind, v.missed) == (timing.RESUME, 1999)
+
+
+def test_a_lockstep_clock_has_no_age():
+    # Simulation time 3x faster than wall time (lockstep): only stamps count, age is 0.
+    st = StateTiming(TimingSettings(dt=DT))
+    for k in range(1000):
+        v = st.observe(k * DT, 50.0 + k * DT / 3.0 + (0.05 if k == 900 else 0.0))
+        assert v.kind == timing.FRESH and v.age == 0.0
+    assert not st.realtime_clock
+
+
+@pytest.mark.parametrize(('field', 'value', 'words'), [
+    ('late_age', 0.0, 'late_age must be a finite number > 0'),
+    ('stale_age', math.nan, 'stale_age must be a finite number > 0'),
+    ('late_missed', 0, 'late_missed must be a whole number >= 1'),
+    ('stall_gap', 0.0015, 'stall_gap must be more than two control periods'),
+    ('stale_age', 0.001, 'must not be below late_age'),
+])
+def test_invalid_timing_settings_say_why(field, value, words):
+    with pytest.raises(ValueError, match=words):
+        TimingSettings(**{field: value})
+
+
+def test_rate_limited_moves_each_torque_by_at_most_the_step():
+    out, limited = timing.rate_limited((5.0, -5.0, 0.1), (0.0, 0.0, 0.0), 0.2)
+    assert out == (0.2, -0.2, 0.1) and limited
+    assert timing.rate_limited((0.1,), (0.0,), 0.2) == ((0.1,), False)
+
+
+def test_start_rejoin_reseats_a_reference_model_and_blends_an_arm_reference():
+    mrac = MracLaw()
+    assert start_rejoin(mrac, 2.0, (0.7,), (-0.2,), lambda t: (1.0, 0.0, 0.0), 0.5) is None
+    assert (mrac.model.thm, mrac.model.thmd, mrac.model.clock) == (0.7, -0.2, 2.0)
+    scenario = get_scenario('arm_default')
+    law = build_law(scenario)
+    q, qd = np.array([-2.5, 2.0, 1.5]), np.array([0.3, -0.1, 0.2])
+    rejoin = start_rejoin(law, 1.0, tuple(q), tuple(qd), build_reference(scenario), 0.5)
+    p, v, _ = rejoin.wrap(build_reference(scenario))(1.0)
+    assert_allclose(p, planar_arm.forward_kinematics(scenario.nominal, q), atol=1e-15)
+    assert_allclose(v, planar_arm.jacobian(scenario.nominal, q) @ qd, atol=1e-15)
+
+
+def stall_run(stall_start, stall=2.0, after=3.0, brake_gain=2.0, policy=True):
+    """
+    Run the default arm headless, with a controller that answers nothing for ``stall`` s.
+
+    The law has the node's torque limit (50 N m per joint, config/controller.yaml). While the
+    controller is silent the plant applies the simulator's timeout brake, tau = -brake_gain q'
+    on the actuated joints (from the first silent step: a coarse model of command_timeout).
+    The first state after the stall is a ``resume`` for :class:`LatePolicy` (``policy``), or
+    answered as if nothing happened (``policy=False``, the behaviour without the rule).
+    """
+    scenario = get_scenario('arm_default')
+    law, plant, reference = build_law(scenario), build_plant(scenario), build_reference(scenario)
+    law.set_gains({'torque_limit': (50.0, 50.0)})
+    late = LatePolicy(law, TimingSettings(dt=DT))
+    n = plant.n
+    active = scenario.real.active
+    stalled = range(round(stall_start / DT), round((stall_start + stall) / DT))
+    resume = stalled.stop
+    out = {'t': [], 'tau': [], 'qd': [], 'err': [], 'theta': []}
+    for k in range(round((stall_start + stall + after) / DT)):
+        x = plant.x
+        q, qd = tuple(x[:n]), tuple(x[n:])
+        t = plant.t
+        if k in stalled:
+            command = tuple(-brake_gain * qd[j] for j in active)
+        else:
+            kind = timing.RESUME if (k == resume and policy) else timing.FRESH
+            verdict = TimingVerdict(kind, 0.0, len(stalled) if k == resume else 0)
+            _, command = late.answer(verdict, t, q, qd, reference,
+                                     lambda ref, t=t, q=q, qd=qd: law.step(t, q, qd, ref))
+        p = planar_arm.forward_kinematics(scenario.real, np.asarray(q))
+        out['t'].append(t)
+        out['tau'].append(command)
+        out['qd'].append(qd)
+        out['err'].append(float(np.hypot(*(p - np.asarray(reference(t)[0])))))
+        out['theta'].append(law.estimates.theta_hat)
+        plant.step(command)
+    return {key: np.asarray(value) for key, value in out.items()}, resume * DT
+
+
+def recovery(run, resume):
+    """Peak |tau| and |q'| after the resume, and the time from it to staying under 1 cm."""
+    after = run['t'] >= resume
+    err = run['err'][after]
+    above = np.flatnonzero(err >= 0.01)
+    back = 0.0 if not len(above) else (math.inf if above[-1] == len(err) - 1
+                                       else run['t'][after][above[-1] + 1] - resume)
+    return np.abs(run['tau'][after]).max(), np.abs(run['qd'][after]).max(), back
+
+
+def test_after_a_2_s_stall_the_arm_rejoins_without_a_torque_burst():
+    # The aims for a 2 s controller stall: peak torque <= 15 N m, joint rates <= 10 rad/s, back
+    # under 1 cm within 2 s of the resume. Met for a stall from t = 0.9 s (the passive joint is
+    # then at 1.33 rad at the resume; docs/controller.md has the other phases).
+    run, resume = stall_run(0.9)
+    peak_tau, peak_qd, back = recovery(run, resume)
+    assert peak_tau <= 15.0 and peak_qd <= 10.0 and back <= 2.0
+    # Adaptation frozen during the rejoin (1.25 s): theta_hat unchanged over it.
+    rejoin = (run['t'] >= resume) & (run['t'] < resume + 1.25)
+    assert rejoin.sum() == 1250 and (run['theta'][rejoin] == run['theta'][rejoin][0]).all()
+    # The same stall answered as an ordinary state: the law sees the whole error at once and
+    # saturates (what the rule prevents; this also shows the first assertion can fail).
+    peak_tau, _, _ = recovery(*stall_run(0.9, policy=False))
+    assert peak_tau == 50.0
+
+
+@pytest.mark.slow
+def test_a_stall_at_any_phase_of_the_circle_is_recovered():
+    # Ten stall phases 0.5 .. 4.1 s: every one is back under 1 cm within 2 s and stays there,
+    # commands within the 50 N m limit, no runaway (finite, joint rates below 50 rad/s). The
+    # peak torque and rate aims hold only where the free passive link is not swung towards
+    # the stretched configuration during the stall (7 of these 10; docs/controller.md).
+    met = 0
+    for start in 0.5 + 0.4 * np.arange(10):
+        run, resume = stall_run(float(start))
+        peak_tau, peak_qd, back = recovery(run, resume)
+        assert np.isfinite(run['qd']).all() and peak_qd < 50.0
+        assert peak_tau <= 50.0 and back <= 2.0, (start, peak_tau, peak_qd, back)
+        met += peak_tau <= 15.0 and peak_qd <= 10.0
+    assert met >= 7

@@ -35,7 +35,7 @@ REALTIME_PRIORITY = 20  # SCHED_FIFO priority of the simulator loop where permit
 CONTROLLER_PRIORITY_OFFSET = 1
 LOW_PRIORITY_NICE = 10  # niceness added to the recorder and the trajectory node in realtime
 LOW_PRIORITY_NODES = ('recorder', 'trajectory')
-BUSY_WAIT_FIFO = 0.0003  # s polled per period under SCHED_FIFO (the kernel throttles more)
+BUSY_WAIT_FIFO = 0.0  # s polled per period under SCHED_FIFO: none, the wake-up is precise
 BUSY_WAIT_NORMAL = 0.0  # s at normal priority: sleep (polling gains nothing on 2 cores)
 
 
@@ -123,10 +123,10 @@ class RealtimeSettings:
 
     :param priority: SCHED_FIFO priority of the simulator loop, 0 for the normal scheduler.
     :param busy_wait: part of each period that is polled rather than slept (s).
-    :param cpu_affinity: CPUs the controller process is pinned to (its ``cpu_affinity``
-        parameter, ``'1'`` or ``'0,1'``); empty: left unchanged, and the parameter is not
-        passed at all (the node's default, ``''``, means unchanged; an empty value on a
-        ``-p name:=`` command line would not even be a string).
+    :param cpu_affinity: the loop's CPUs: the simulator and the controller processes are
+        pinned to them (their ``cpu_affinity`` parameter, ``'1'``); empty: left unchanged, and
+        the parameter is not passed at all (an empty value on a ``-p name:=`` command line
+        would not even be a string).
     """
 
     priority: int = 0
@@ -135,17 +135,27 @@ class RealtimeSettings:
 
     @classmethod
     def for_priority(cls, priority: int) -> RealtimeSettings:
-        """Pair ``priority`` with its busy wait: short under SCHED_FIFO, none otherwise."""
-        return cls(priority, BUSY_WAIT_FIFO if priority > 0 else BUSY_WAIT_NORMAL)
+        """
+        Pair ``priority`` with its busy wait (none: the loop sleeps in the executor).
+
+        Nothing is pinned by default: measured with the demo on 2 CPUs, the simulator and the
+        controller on one CPU (the controller above the simulator) left 4-7 % of the states
+        unanswered, against 0.2-0.5 % unpinned (docs/simulator.md, "Real-time scheduling").
+        """
+        if priority <= 0:
+            return cls(priority, BUSY_WAIT_NORMAL)
+        return cls(priority, BUSY_WAIT_FIFO)
 
     @property
     def controller_priority(self) -> int:
         """
-        SCHED_FIFO priority of the controller: one below the simulator's, 0 (normal) for none.
+        SCHED_FIFO priority of the controller; 0 (normal scheduler) when the simulator has none.
 
-        A simulator priority of 1 leaves no level below it: the controller then stays on the
-        normal scheduler.
+        One below the simulator's: a simulator priority of 1 leaves none below, and the
+        controller then stays on the normal scheduler.
         """
+        if self.priority <= 0:
+            return 0
         below = self.priority - CONTROLLER_PRIORITY_OFFSET
         return below if below > 0 else 0
 
@@ -205,7 +215,8 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
     if mode == 'realtime':
         controller['realtime_priority'] = realtime.controller_priority
         if realtime.cpu_affinity:
-            controller['cpu_affinity'] = ','.join(str(int(cpu)) for cpu in realtime.cpu_affinity)
+            cpus = ','.join(str(int(cpu)) for cpu in realtime.cpu_affinity)
+            controller['cpu_affinity'] = simulator['cpu_affinity'] = cpus
     if mode == 'lockstep':
         controller.update(state_timeout=LOCKSTEP_TIMEOUT, reference_timeout=LOCKSTEP_TIMEOUT)
     trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,

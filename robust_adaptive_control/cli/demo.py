@@ -299,7 +299,7 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
     if args.busy_wait is not None:
         if not 0.0 <= args.busy_wait <= 1.0:
             parser.error(f'--busy-wait must be in 0..1 s (got {args.busy_wait})')
-        realtime = RealtimeSettings(priority, args.busy_wait)
+        realtime = replace(realtime, busy_wait=args.busy_wait)
     domain = args.domain_id
     if domain is None:
         env = os.environ.get('ROS_DOMAIN_ID', '')
@@ -335,7 +335,17 @@ def format_parameter(value: Any) -> str:
         return repr(value)
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(format_parameter(v) for v in value) + ']'
+    if isinstance(value, str) and _yaml_retypes(value):
+        return "'" + value.replace("'", "''") + "'"  # a string that YAML would read otherwise
     return str(value)
+
+
+def _yaml_retypes(text: str) -> bool:
+    """Return True when YAML would not read ``text`` back as that same string ('1', 'true')."""
+    try:
+        return yaml.safe_load(text) != text
+    except yaml.YAMLError:
+        return True
 
 
 def ros_arguments(node: str, overrides: Mapping[str, Any]) -> list[str]:

@@ -8,17 +8,19 @@ theta_hat bound the lumped uncertainty and do not depend on the split).
 
 :class:`FailureDetector` compares, per actuated joint, the command of step k-1 with the effort the
 plant reports as applied over that step (the ``effort`` of the ``joint_states`` of step k) and
-declares the joint failed after ``confirm_steps`` consecutive conclusive mismatches; a failure can
-also be reported directly (the simulator's status). :class:`FailoverLaw` wraps the Cartesian law
-of the current split (fully actuated at start: pseudo-inverse of Dhat_a plus the null-space term
-of :mod:`.cartesian`), owns the detector and, on a failure, rebuilds the law for the split with
-the failed joint passive, carrying theta_hat over. Its command keeps one slot per joint that is
-actuated by design (the failed slot commands 0.0) and its signal names never change. Where no
-Cartesian task is safe for the new split (fewer than two actuators left, or the reference point
-outside the split's nonsingular region, see :mod:`..planning.failure_replan`) it brakes instead:
-joint damping ``tau = -brake_gain q'`` on the working joints, which can only remove kinetic
-energy (no gravity, and the free joint gets no torque). :func:`failure_metrics` measures a run
-with a failure.
+declares the joint failed after ``confirm_steps`` conclusive mismatches (a near-zero effort where
+the applied command asked for torque) with no consistent sample between them; samples that do
+not show which command was applied (late, dropped or held commands, the plant's timeout brake)
+are no evidence either way. A failure can also be reported directly (the simulator's status).
+:class:`FailoverLaw` wraps the Cartesian law of the current split (fully actuated at start:
+pseudo-inverse of Dhat_a plus the null-space term of :mod:`.cartesian`), owns the detector and,
+on a failure, rebuilds the law for the split with the failed joint passive, carrying theta_hat
+over. Its command keeps one slot per joint that is actuated by design (the failed slot commands
+0.0) and its signal names never change. Where no Cartesian task is safe for the new split (fewer
+than two actuators left, or the reference point outside the split's nonsingular region, see
+:mod:`..planning.failure_replan`) it brakes instead: joint damping ``tau = -brake_gain q'`` on
+the working joints, which can only remove kinetic energy (no gravity, and the free joint gets no
+torque). :func:`failure_metrics` measures a run with a failure.
 """
 
 from __future__ import annotations
@@ -68,26 +70,18 @@ _BASE_SIGNALS = len(_BASE_NAMES)
 @dataclass(frozen=True)
 class DetectorSettings:
     """
-    Thresholds of the effort-mismatch detector.
+    Thresholds of the effort-mismatch detector (the rule: :class:`FailureDetector`).
 
-    A sample of joint j is a mismatch when ``|c| > min_effort`` and
-    ``|c - a| > threshold + relative |c|`` (c: command of step k-1, a: effort applied over that
-    step); it is consistent when ``|c| > min_effort`` and not a mismatch, and inconclusive when
-    ``|c| <= min_effort`` (a joint asked for almost nothing cannot show that it lost its
-    actuator). Inconclusive samples neither count nor reset.
-
-    Which command was applied: of the last ``history`` commands, the one the other working
-    joints' efforts agree with best (within the same threshold; the newest on a tie); a plant
-    that runs on its own clock (a realtime simulator, hardware) may apply an older command when
-    a new one comes late. When none agrees, the sample is inconclusive: the detector cannot
-    tell which command was applied, so it neither counts nor resets. A joint that is the only
-    one reporting a non-zero effort is judged against the newest command.
-
-    :param threshold: absolute part of the mismatch threshold (N m), >= 0.
-    :param relative: relative part (-), in [0, 1).
+    :param threshold: absolute part of the tolerance ``threshold + relative |c|`` within which
+        an effort matches a command (N m), >= 0; also the bound up to which an applied effort
+        counts as zero (a failed actuator applies 0.0 N m in the simulator; a measured one must
+        stay below it).
+    :param relative: relative part of the tolerance (-), in [0, 1).
     :param min_effort: smallest |command| that makes a sample conclusive (N m), >= 0.
-    :param confirm_steps: consecutive mismatches that declare a failure, >= 1.
-    :param history: commands (newest first) that the applied efforts may come from, >= 1.
+    :param confirm_steps: mismatches that declare a failure (no consistent sample between
+        them), >= 1.
+    :param history: commands (the newest and older ones) that the plant may have applied,
+        >= 1.
     """
 
     threshold: float = 0.02
@@ -138,6 +132,40 @@ class FailureDetector:
     """
     Per-joint effort-mismatch detector (plain floats, one :meth:`update` per state).
 
+    The only sign of a failed actuator is its applied effort ``a``: exactly 0.0 N m in the
+    simulator (an actuator without power produces nothing; a measured one must stay within
+    ``threshold`` of zero). State k reports the efforts applied over step k-1 -> k. Per working
+    joint actuated by design, with ``c`` the command the plant applied over that step and
+    ``tol(c) = threshold + relative |c|``, a sample is
+
+    - **consistent** (resets the count): ``|a| > threshold`` (the actuator produced torque,
+      whichever command or brake it came from), or ``|c - a| <= tol(c)`` with
+      ``|c| > min_effort``;
+    - a **mismatch** (counts): ``|a| <= threshold`` while the plant applied a command with
+      ``|c| > min_effort`` and ``|c - a| > tol(c)``;
+    - **inconclusive** (neither counts nor resets) otherwise, in particular whenever it cannot
+      be told which command the plant applied.
+
+    ``confirm_steps`` mismatches with no consistent sample between them declare the failure.
+
+    Which command was applied. On a healthy step in time ``a`` matches the newest command on
+    every joint: one comparison per joint, no candidate list. Otherwise a plant on its own
+    clock (the realtime simulator) may have applied an older command (a late one, the one
+    before a dropped one, held for several steps), one older than ``history``, or its
+    command-timeout action: zero, or a damping brake ``-b q'`` (small near rest, equal to no
+    command). For a joint with ``|a| <= threshold`` that does not match the newest command:
+
+    - other joints work: the applied command is the one of the newest ``history`` commands
+      that reproduces *exactly* the effort of every other working joint that reports a
+      non-zero effort (the plant reports the torque it applied, float for float), provided no
+      other candidate does and one of those efforts appears in no other candidate (a value
+      clipped at the torque limit is shared by many commands, maybe by older ones too). None
+      (a brake, zero on the other joints, a command older than the history or changed before
+      it was sent), or several: inconclusive.
+    - it is the only working joint: a mismatch only if every one of the newest ``history``
+      commands would make one (nothing else tells which was applied); a brake near rest or
+      zero after a command timeout looks the same there.
+
     :param actuated: the joints that have an actuator by design (0-based), in command order.
     :param settings: thresholds; the defaults of :class:`DetectorSettings` if None.
     """
@@ -182,43 +210,67 @@ class FailureDetector:
     def update(self, t: float, commanded: Sequence[float], applied: Sequence[float],
                earlier: Sequence[Sequence[float]] = ()) -> tuple[Detection, ...]:
         """
-        Compare the previous command with the efforts applied over that step.
-
-        A sample in which every working joint reports exactly 0 while two or more are working
-        is skipped: that is a plant that applied no command at all (a command timeout or a
-        restart), not a failure.
+        Classify the efforts applied over the last step (the rule: :class:`FailureDetector`).
 
         :param t: time of the state that reports ``applied`` (s).
         :param commanded: the command of the previous step, one value per actuated joint (N m).
         :param applied: applied efforts of that step, one value per joint (N m).
-        :param earlier: older commands, newest first, that the plant may have applied instead
-            (see :class:`DetectorSettings`); empty: ``commanded`` was applied.
+        :param earlier: older commands, newest first (any sequence or deque; only the first
+            ``history - 1`` are read, and only when an effort is near zero without matching
+            ``commanded``); empty: ``commanded`` is the only candidate.
         :return: the failures declared by this sample.
         """
         self._k += 1
-        self.measure(commanded, applied)
-        working = [i for i, j in enumerate(self.actuated) if j not in self.failed]
-        if len(working) >= 2 and all(applied[self.actuated[i]] == 0.0 for i in working):
-            return ()
         s = self.settings
-        candidates = None
+        threshold, relative, low = s.threshold, s.relative, s.min_effort
+        failed, count = self.failed, self._count
+        mismatch = []
+        suspects = None
+        for i, j in enumerate(self.actuated):
+            c = commanded[i]
+            a = applied[j]
+            d = abs(c - a)
+            mismatch.append(d)
+            if j in failed:
+                continue
+            if a > threshold or a < -threshold:
+                count[i] = 0  # it produced torque: its actuator works
+            elif d <= threshold + relative * abs(c):
+                if abs(c) > low:
+                    count[i] = 0
+            elif suspects is None:
+                suspects = [i]
+            else:
+                suspects.append(i)
+        self.mismatch = tuple(mismatch)
+        if suspects is None:
+            return ()
+        return self._judge(t, commanded, applied, earlier, suspects)
+
+    def _judge(self, t: float, commanded: Sequence[float], applied: Sequence[float],
+               earlier: Sequence[Sequence[float]], suspects: Sequence[int]
+               ) -> tuple[Detection, ...]:
+        """Judge the joints whose near-zero effort does not match the newest command."""
+        actuated, s = self.actuated, self.settings
+        working = [i for i, j in enumerate(actuated) if j not in self.failed]
+        candidates = (commanded, *islice(earlier, s.history - 1))
         out = []
-        for i in working:
-            command = commanded
-            if _deviation(commanded[i], applied[self.actuated[i]], s) > 1.0 and earlier:
-                # Not the newest command: find the one the plant applied (only then: a healthy
-                # step in time never builds the candidates).
-                if candidates is None:
-                    candidates = (commanded, *earlier[:s.history - 1])
-                command = self._applied_command(i, working, candidates, applied)
-                if command is None:
+        for i in suspects:
+            a = applied[actuated[i]]
+            if len(working) == 1:
+                # Nothing else shows which command was applied: every one must betray it.
+                if not all(abs(c[i]) > s.min_effort and _deviation(c[i], a, s) > 1.0
+                           for c in candidates):
                     continue
-            c = abs(command[i])
-            if c <= s.min_effort:
-                continue
-            if abs(command[i] - applied[self.actuated[i]]) <= s.threshold + s.relative * c:
-                self._count[i] = 0
-                continue
+            else:
+                others = [(w, applied[actuated[w]]) for w in working
+                          if w != i and applied[actuated[w]] != 0.0]
+                command = _identify(candidates, others) if others else None
+                if command is None or abs(command[i]) <= s.min_effort:
+                    continue
+                if _deviation(command[i], a, s) <= 1.0:
+                    self._count[i] = 0
+                    continue
             self._count[i] += 1
             if self._count[i] == 1:
                 self._first_k[i], self._first_t[i] = self._k, t
@@ -226,25 +278,6 @@ class FailureDetector:
                 latency = self._k - self._first_k[i] + 1
                 out.append(self._declare(i, t, 'effort', latency, self._first_t[i]))
         return tuple(out)
-
-    def _applied_command(self, slot: int, working: Sequence[int],
-                         candidates: Sequence[Sequence[float]],
-                         applied: Sequence[float]) -> Sequence[float] | None:
-        """Return the candidate the other working joints' non-zero efforts agree with best."""
-        actuated, s = self.actuated, self.settings
-        others = [i for i in working if i != slot and applied[actuated[i]] != 0.0]
-        if not others or len(candidates) == 1:
-            return candidates[0]
-        # Each candidate's worst deviation on the other joints, in units of the threshold; the
-        # best one (the newest on a tie) if it is within the threshold.
-        best, best_score = None, 1.0
-        for command in candidates:
-            score = max(_deviation(command[i], applied[actuated[i]], s) for i in others)
-            if score < best_score or (best is None and score <= best_score):
-                best, best_score = command, score
-                if score == 0.0:
-                    break
-        return best
 
     def measure(self, commanded: Sequence[float],
                 applied: Sequence[float]) -> tuple[float, ...]:
@@ -275,6 +308,26 @@ def _deviation(command: float, applied: float, settings: DetectorSettings) -> fl
     if tolerance > 0.0:
         return difference / tolerance
     return 0.0 if difference == 0.0 else math.inf
+
+
+def _identify(candidates: Sequence[Sequence[float]],
+              efforts: Sequence[tuple[int, float]]) -> Sequence[float] | None:
+    """
+    Return the one candidate that reproduces every ``(slot, effort)`` exactly, else None.
+
+    None as well when that candidate's values are all shared with other candidates (e.g. the
+    clip value of a saturated joint): a command older than the candidates may share them too.
+    """
+    found = None
+    for command in candidates:
+        if all(command[i] == e for i, e in efforts):
+            if found is not None:
+                return None
+            found = command
+    if found is None or not any(sum(command[i] == e for command in candidates) == 1
+                                for i, e in efforts):
+        return None
+    return found
 
 
 def failover_signal_names(actuated: Sequence[int]) -> tuple[str, ...]:
@@ -377,8 +430,10 @@ class FailoverLaw:
         self.switches: list[Switch] = []
         self._pending: list[Detection] = []
         self._last_command: tuple[float, ...] | None = None
-        # The commands sent, newest first: the plant may have applied an older one.
-        self._sent: deque[tuple[float, ...]] = deque(maxlen=self.detector.settings.history)
+        # The commands sent before the last one, newest first: the plant may have applied one
+        # of them instead (handed to the detector as they are: no copy on a healthy step).
+        self._sent: deque[tuple[float, ...]] = deque(
+            maxlen=self.detector.settings.history - 1)
         self._last_t = -math.inf
         self._slots: tuple[int | None, ...] = tuple(range(self.n_commands))
         if prefetch:
@@ -473,6 +528,22 @@ class FailoverLaw:
         self._last_command = None
         self._sent.clear()
 
+    def note_sent(self, command: Sequence[float]) -> None:
+        """
+        Tell the effort check what was sent for the last step where it is not what step gave.
+
+        E.g. a command rate limited while rejoining after a stall: the next efforts are
+        compared with it. Without this call such steps are inconclusive, never a failure
+        (their efforts reproduce no command the law knows).
+
+        :param command: one value per design slot (N m).
+        """
+        if len(command) != self.n_commands:
+            raise ValueError(f'the command has {len(command)} values; the law sends '
+                             f'{self.n_commands}')
+        if self._last_command is not None:
+            self._last_command = tuple(float(v) for v in command)
+
     def step(self, t: float, q: Sequence[float], qd: Sequence[float], reference: Reference,
              effort: Sequence[float] | None = None) -> StepResult:
         """
@@ -499,8 +570,9 @@ class FailoverLaw:
         values = (inner.values[:_BASE_SIGNALS]
                   + tuple(raw[k] if k is not None else 0.0 for k in slots)
                   + self._failure_values())
+        if self._last_command is not None:
+            self._sent.appendleft(self._last_command)
         self._last_command, self._last_t = command, t
-        self._sent.appendleft(command)
         return StepResult(command, values, self.signal_names, inner.saturated, inner.singular)
 
     # ---------------------------------------------------------------- internals
@@ -510,8 +582,9 @@ class FailoverLaw:
         if effort is None or self._last_command is None or not t > self._last_t:
             return
         if self.detect_from_effort:
-            earlier = tuple(islice(self._sent, 1, None))
-            self._pending.extend(self.detector.update(t, self._last_command, effort, earlier))
+            found = self.detector.update(t, self._last_command, effort, self._sent)
+            if found:
+                self._pending.extend(found)
         else:
             self.detector.measure(self._last_command, effort)
 
@@ -586,8 +659,9 @@ class FailoverLaw:
                      saturated=float(saturated), singular=0.0)
         values = (tuple(known.get(name, NAN) for name in _BASE_NAMES) + raw
                   + self._failure_values())
+        if self._last_command is not None:
+            self._sent.appendleft(self._last_command)
         self._last_command, self._last_t = command, t
-        self._sent.appendleft(command)
         return StepResult(command, values, self.signal_names, saturated, False)
 
     def _brake_limits(self) -> tuple[float, ...] | None:

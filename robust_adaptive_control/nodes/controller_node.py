@@ -584,6 +584,8 @@ class ControllerNode(Node):
         except ValueError:  # a rejoin starting where the reference does not cover t
             result, command = self._late.answer(verdict, pending.t, pending.q, pending.qd,
                                                 self._clamped, run)
+        if self._failover and command is not result.command:
+            self.law.note_sent(command)  # the detector compares efforts with what was sent
         tag_command(self._command, pending.key[0] * NS_PER_S + pending.key[1])
         self._command_pub.publish(fill_float64_array(self._command, command))
         state = self._state_msg

@@ -170,11 +170,12 @@ def parameter_table() -> list[ParamSpec]:
                   'late on a virtual machine, so the default polls the whole 1 ms period (one '
                   'busy core); 0 always sleeps', range=(0.0, 1.0)),
         ParamSpec('realtime_priority', 0,
-                  'realtime: SCHED_FIFO priority of the loop thread, 1 .. 99 (needs root or an '
-                  'rtprio limit; refused: a warning and normal priority); 0 keeps the normal '
-                  'scheduler. Use with busy_wait of about 0.3 ms: the kernel throttles a '
-                  'real-time task that keeps a CPU busy. Applied to every thread of the '
-                  'process (the middleware threads too)', read_only=True, range=(0, 99)),
+                  'realtime: SCHED_FIFO priority of every thread of the process (the '
+                  'middleware threads too), 1 .. 99 (needs root or an rtprio limit; refused: a '
+                  'warning and normal priority); 0 keeps the normal scheduler. Use with '
+                  'busy_wait 0: the loop then sleeps until each deadline and wakes within some '
+                  '0.1 ms, while the kernel throttles a real-time task that keeps a CPU busy',
+                  read_only=True, range=(0, 99)),
         ParamSpec('cpu_affinity', '',
                   "realtime: CPUs for every thread of the process, e.g. '1' or '0,1'; '' keeps "
                   'the CPU set', read_only=True,
@@ -472,10 +473,11 @@ class LoopCounts:
     The closed loop as the plant sees it (realtime), from the first accepted command on.
 
     ``steps``: steps taken; ``on_time``: steps that applied the answer to the state they start
-    from; ``late``: steps that applied the answer to an older state (held, still within
-    ``command_timeout``); ``brake_steps``: steps under ``timeout_policy``; ``latency``: time from
-    publishing a state to receiving the command that answers it (s, a :class:`PeriodErrors`
-    histogram).
+    from; ``late``: steps that applied the answer to an older state (it came after the step's
+    deadline, or the state was never answered; held within ``command_timeout``);
+    ``brake_steps``: steps under ``timeout_policy``; ``missed``: states that never got an answer
+    (between two answered states); ``latency``: time from publishing a state to receiving the
+    command that answers it (s, a :class:`PeriodErrors` histogram).
     """
 
     def __init__(self) -> None:
@@ -483,12 +485,16 @@ class LoopCounts:
         self.on_time = 0
         self.late = 0
         self.brake_steps = 0
+        self.missed = 0
+        self.last_answered: int | None = None
         self.latency = PeriodErrors()
 
-    @property
-    def missed(self) -> int:
-        """Steps that did not apply the answer to their own state."""
-        return self.steps - self.on_time
+    def answered(self, step: int) -> None:
+        """Count the first answer to the state of ``step`` (and the states skipped before it)."""
+        last = self.last_answered
+        if last is not None and step > last + 1:
+            self.missed += step - last - 1
+        self.last_answered = step
 
     def figures(self) -> dict[str, int]:
         """Return the counts and latency percentiles (us) as the summary and status report them."""
@@ -680,6 +686,7 @@ class SimulatorNode(Node):
             if not self.ended:
                 self._advance(tuple(values))
             return
+        self.loop.answered(step)
         slot = step % ANSWER_RING
         if self._published_k[slot] == step:
             self.loop.latency.add(time.perf_counter() - self._published_at[slot])
@@ -960,20 +967,34 @@ class SimulatorNode(Node):
 
     def _realtime_step(self, executor: Executor) -> None:
         clock = time.perf_counter
-        guard = min(CALLBACK_GUARD, 0.25 * self._dt)
-        served = False
-        while True:
-            # Re-read the deadline: a ~/reset inside spin_once moves the schedule.
-            remaining = self._deadline() - clock()
-            # Serve the executor at least once per step, even when late, or it would starve.
-            if remaining <= guard and served:
-                break
-            wait = remaining - max(self._busy_wait(), guard)
-            executor.spin_once(timeout_sec=max(0.0, wait))
-            served = True
-        deadline = self._deadline()
-        while clock() < deadline:
-            pass
+        busy = self._busy_wait()
+        if busy <= 0.0:
+            # Sleep in the executor until the deadline, serving callbacks as they come (the
+            # answer to the current state included, however late in the period): no CPU spent
+            # waiting, which a real-time loop sharing its CPU with the controller needs.
+            # Under SCHED_FIFO the wake-up is some 20-50 us late (docs/simulator.md).
+            served = False
+            while True:
+                remaining = self._deadline() - clock()  # a ~/reset inside moves the schedule
+                if remaining <= 0.0 and served:
+                    break
+                executor.spin_once(timeout_sec=max(0.0, remaining))
+                served = True
+            deadline = self._deadline()
+        else:
+            guard = min(CALLBACK_GUARD, 0.25 * self._dt)
+            served = False
+            while True:
+                # Re-read the deadline: a ~/reset inside spin_once moves the schedule.
+                remaining = self._deadline() - clock()
+                # Serve the executor at least once per step, even when late, or it would starve.
+                if remaining <= guard and served:
+                    break
+                executor.spin_once(timeout_sec=max(0.0, remaining - max(busy, guard)))
+                served = True
+            deadline = self._deadline()
+            while clock() < deadline:
+                pass
         now = clock()
         if now - deadline >= self._dt:
             self._skip(now - deadline)

@@ -5,7 +5,11 @@ Every process that starts DDS in this suite runs with ``ROS_AUTOMATIC_DISCOVERY_
 and a ``ROS_DOMAIN_ID`` unique to this test run, so parallel runs never see each other.
 """
 
+from __future__ import annotations
+
 import os
+import subprocess
+import sys
 import time
 
 from hypothesis import HealthCheck
@@ -93,3 +97,48 @@ def spin_until(executor, predicate, timeout_sec: float = 10.0, message: str = ''
 def spin():
     """Return :func:`spin_until` so tests can use it without importing conftest."""
     return spin_until
+
+
+class CpuLoad:
+    """
+    CPU-burning processes at normal priority, one per CPU: a user's busy machine.
+
+    Started by :meth:`start`, always ended by :meth:`stop` (the fixture does it in its
+    teardown, whatever the test did).
+    """
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, count: int | None = None) -> CpuLoad:
+        """Start ``count`` burners (default: one per CPU this process may use)."""
+        count = len(os.sched_getaffinity(0)) if count is None else count
+        for _ in range(count):
+            self.procs.append(subprocess.Popen(
+                [sys.executable, '-c', 'while True: pass'], stdin=subprocess.DEVNULL,
+                start_new_session=True))
+        return self
+
+    def stop(self) -> None:
+        """Kill every burner and wait for it."""
+        for proc in self.procs:
+            proc.kill()
+        for proc in self.procs:
+            proc.wait()
+        self.procs.clear()
+
+    def __enter__(self) -> CpuLoad:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+@pytest.fixture
+def cpu_load():
+    """Return a :class:`CpuLoad` whose burners are killed after the test."""
+    load = CpuLoad()
+    try:
+        yield load
+    finally:
+        load.stop()

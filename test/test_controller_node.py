@@ -20,6 +20,7 @@ from robust_adaptive_control.control.cartesian import CartesianGains
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+from robust_adaptive_control.nodes import conversions
 from robust_adaptive_control.nodes.controller_node import build_setup
 from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.controller_node import law_gains
@@ -76,12 +77,17 @@ class Probe(Node):
         self.state_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
         self.reference_pub = self.create_publisher(JointTrajectory, 'reference', REFERENCE_QOS)
         self.commands = []
+        self.tags = []  # the stamp (ns) each command answers (conversions.command_answers)
         self.states = []
         self.diagnostics = []
-        self.create_subscription(Float64MultiArray, 'effort_commands',
-                                 lambda m: self.commands.append(tuple(m.data)), STATE_QOS)
+        self.create_subscription(Float64MultiArray, 'effort_commands', self._on_command,
+                                 STATE_QOS)
         self.create_subscription(JointState, 'controller/state', self.states.append, STATE_QOS)
         self.create_subscription(DiagnosticArray, 'diagnostics', self.diagnostics.append, 10)
+
+    def _on_command(self, msg):
+        self.commands.append(tuple(msg.data))
+        self.tags.append(conversions.command_answers(msg))
 
     def state(self, k, q, qd, names=ARM_NAMES, effort=()):
         msg = JointState(name=list(names), position=list(q), velocity=list(qd),
@@ -600,3 +606,45 @@ def test_warnings_and_errors_on_any_topics_never_raise(rig):
     r.controller._log('rejected', 'then an error', error=True)
     r.controller._log('hold', 'and a warning again')
     assert r.controller._counters.warnings == 3
+
+
+def test_commands_name_the_state_they_answer_and_safety_zeros_none(rig):
+    r = rig(reference_timeout=0.0)
+    q, qd = arm_state(0)
+    r.answer(7, q, qd)  # no reference at all: a safety zero, which answers no state
+    assert r.probe.tags[-1] == conversions.NOT_AN_ANSWER
+    r.reference(circle_window(0.0, 0.5))
+    r.answer(8, q, qd)
+    assert r.probe.tags[-1] == 8 * 1_000_000
+
+
+def test_a_state_older_than_the_newest_is_ignored_and_counted(rig):
+    r = rig()
+    r.reference(circle_window(0.0, 0.5))
+    q, qd = arm_state(0)
+    r.answer(20, q, qd)
+    count = len(r.probe.commands)
+    r.probe.state(10, q, qd)  # from the past (a foreign publisher, or a backlog)
+    r.spin(r.executor, lambda: r.controller.totals()['old'] == 1,
+           message='the old state was never counted')
+    assert len(r.probe.commands) == count  # not answered
+    r.answer(21, q, qd)  # the newest keeps being answered
+    assert r.probe.tags[-1] == 21 * 1_000_000
+
+
+def test_a_stall_is_answered_by_a_rejoin_without_a_torque_step(rig):
+    # Default late-state rules: a gap of 2 s since the last answered state is a stall. The
+    # first answer after it rejoins the reference from the present state, and its torque
+    # differs from zero by at most late.torque_rate * dt = 200 N m/s * 1 ms = 0.2 N m, where
+    # the plain law asks for several N m at this state (checked against a mirror law).
+    r = rig(late__missed=3, late__stall_gap=0.05)
+    r.reference(circle_window(0.0, 3.0))
+    q, qd = arm_state(0)
+    r.answer(100, q, qd)
+    q2, qd2 = arm_state(5)
+    command = r.answer(2100, q2, qd2)
+    plain = arm_mirror().step(stamp_seconds(2100), q2, qd2,
+                              lambda t: circle_reference(CIRCLE, t)).command
+    assert max(abs(c) for c in plain) > 1.0
+    assert max(abs(c) for c in command) <= 0.2 + 1e-12
+    assert r.controller.totals()['stalls'] == 1

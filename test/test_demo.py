@@ -24,6 +24,7 @@ the recorder died). The lockstep runs are shared by the tests of this module (mo
 about 2.5 minutes in all on the 2-core machine.
 """
 
+import contextlib
 from dataclasses import dataclass
 from functools import cached_property
 import json
@@ -140,12 +141,18 @@ class Runs:
         self.root = root
         self._runs: dict[str, DemoRun] = {}
 
-    def get(self, key: str, scenario: str, *args: str) -> DemoRun:
-        """Run ``demo --scenario <scenario> <args>`` once under the name ``key``."""
+    def get(self, key: str, scenario: str, *args: str, load=None) -> DemoRun:
+        """
+        Run ``demo --scenario <scenario> <args>`` once under the name ``key``.
+
+        :param load: the ``cpu_load`` fixture to run it under (one CPU burner per CPU at normal
+            priority, stopped after the run), or None for no load.
+        """
         if key not in self._runs:
             output = self.root / key
-            proc = start_demo(output, '--scenario', scenario, *args)
-            self._runs[key] = finish_demo(proc, output, scenario)
+            with load if load is not None else contextlib.nullcontext():
+                proc = start_demo(output, '--scenario', scenario, *args)
+                self._runs[key] = finish_demo(proc, output, scenario)
         return self._runs[key]
 
     def lockstep(self, scenario: str) -> DemoRun:
@@ -338,6 +345,30 @@ def test_default_realtime_run(runs):
     # Realtime: steps follow the wall clock; the run covers the 2.5 s of simulation time.
     assert counts['steps'] >= 2500 and record['control_steps'] > 0
     assert record['error_rms_after_2s'] is not None
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_realtime_run_on_a_loaded_machine_meets_the_bands(runs, cpu_load):
+    # The default realtime run with one CPU-burning process per CPU at normal priority. Under
+    # SCHED_FIFO (root or an rtprio limit, as in CI) the loop does not share its time with
+    # them: every arm_default band holds, measured at full length. The loop's health figures
+    # (unanswered states, latency, overruns) depend on the machine and are only checked for
+    # being measured; the benchmark reports them (benchmarks/bench_loop.py --load).
+    run = runs.get('realtime_loaded', 'arm_cartesian', load=cpu_load)
+    assert_completed(run)
+    record = run.record
+    counts = record['simulator_counts']
+    assert counts['loop_steps'] >= 5000 and counts['loop_latency_p99_us'] > 0
+    bands = record['bands']
+    assert len(bands) == len(BANDS['arm_default'])
+    if demo.fifo_permitted():
+        assert all(row['passed'] for row in bands), [r for r in bands if not r['passed']]
+        assert record['realtime_priority'] == 20
+    else:
+        # Without real-time scheduling the loop shares the CPUs with the burners: no band is
+        # promised, but the run must stay safe (commands within the 50 N m limit).
+        assert max(record['torque_peak']) <= 50.0
 
 
 def _children(parent: int) -> dict[int, str]:
@@ -597,12 +628,13 @@ def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
 
 
 @pytest.mark.ros
-def test_realtime_failure_run_switches_only_for_the_real_failure(runs):
-    # Realtime, a loaded machine: commands come late and the simulator applies older ones. The
+def test_realtime_failure_run_switches_only_for_the_real_failure(runs, cpu_load):
+    # Realtime, with one CPU burner per CPU at normal priority: commands come late, some
+    # states go unanswered, and the simulator applies older commands or brakes. The
     # effort check must not take that for a failure (it matches the efforts against the recent
     # commands); the only switch is the one for joint 3 at or after its failure. No tracking
     # numbers here: realtime tracking depends on the machine's load.
-    run = runs.get('realtime_arm_failure', 'arm_failure')
+    run = runs.get('realtime_arm_failure', 'arm_failure', load=cpu_load)
     assert_completed(run)
     failure = run.record['actuator_failure']
     assert failure['failed_joint_name'] == 'joint3'

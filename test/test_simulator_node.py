@@ -329,9 +329,12 @@ def test_command_problem_sentences():
 
 @pytest.mark.ros
 @pytest.mark.parametrize('busy_wait', [0.001, 0.0])  # polling the whole period, or sleeping
-def test_realtime_publishes_every_step_at_its_stamp(make_node, executor, spin, busy_wait):
+def test_realtime_publishes_every_step_at_its_stamp(make_node, executor, spin, busy_wait,
+                                                    cpu_load):
+    # On a loaded machine (one CPU burner per CPU): periods may be missed, stamps never.
     sim, probe = make_pair(make_node, executor, spin,
                            {'mode': 'realtime', 'busy_wait': busy_wait})
+    cpu_load.start()
     sim.run(executor, until=lambda: len(probe.states) >= 300)
     # Each step publishes joint_states, then /clock and end_effector: on a loaded machine the
     # last ones may still be on their way when the 300th state is in; wait for them.
@@ -779,13 +782,15 @@ def test_lockstep_steps_only_on_the_answer_to_its_own_state(make_node, executor,
 
 
 @pytest.mark.ros
-def test_realtime_brakes_after_the_timeout_and_measures_the_loop(make_node, executor, spin):
+def test_realtime_brakes_after_the_timeout_and_measures_the_loop(make_node, executor, spin,
+                                                                 cpu_load):
     # Answers tagged with their state: each one is on time when it answers the state its step
     # starts from. Then the probe goes quiet: after command_timeout (20 steps from the state
     # the last answer was for) the brake applies -timeout_brake_gain q' on joints 1 and 2.
     sim, probe = make_pair(make_node, executor, spin, {
         'mode': 'realtime', 'arm.initial_velocities': [1.0, -0.5, 0.0],
         'timeout_brake_gain': 3.0})
+    cpu_load.start()  # a loaded machine: answers come late, the counts must still add up
     answered = set()
 
     def until():

@@ -209,3 +209,34 @@ def test_a_stall_at_any_phase_of_the_circle_is_recovered():
         assert peak_tau <= 50.0 and back <= 2.0, (start, peak_tau, peak_qd, back)
         met += peak_tau <= 15.0 and peak_qd <= 10.0
     assert met >= 7
+
+
+def test_late_policy_freezes_on_late_states_and_limits_the_first_commands_of_a_rejoin():
+    scenario = get_scenario('arm_default')
+    law, reference = build_law(scenario), build_reference(scenario)
+    settings = TimingSettings(dt=DT, torque_rate=200.0)
+    late = LatePolicy(law, settings)
+    q, qd = (-2.3, 2.0, 1.6), (0.0, 0.0, 0.0)
+
+    def run(ref, t=1.0):
+        return law.step(t, q, qd, ref)
+
+    before = law.estimates.theta_hat
+    result, command = late.answer(TimingVerdict(timing.LATE, 0.01, 0), 1.0, q, qd, reference,
+                                  run)
+    assert law.estimates.theta_hat == before and command == result.command  # frozen, unlimited
+    assert law.frozen is False  # the freeze was for that step only
+    law.frozen = True  # a user's freeze survives the policy's own
+    late.answer(TimingVerdict(timing.FRESH, 0.0, 0), 1.001, q, qd, reference, run)
+    assert law.frozen is True
+    law.frozen = False
+    # A resume: the first command may differ from zero torque by torque_rate * dt = 0.2 N m,
+    # the next ones by 0.2 N m more per step, and the missed steps of a late state count.
+    _, first = late.answer(TimingVerdict(timing.RESUME, 0.0, 1999), 3.0, q, qd, reference, run)
+    assert max(abs(c) for c in first) <= 0.2 + 1e-12
+    _, second = late.answer(TimingVerdict(timing.FRESH, 0.0, 0), 3.001, q, qd, reference, run)
+    assert max(abs(a - b) for a, b in zip(second, first, strict=True)) <= 0.2 + 1e-12
+    _, third = late.answer(TimingVerdict(timing.LATE, 0.0, 4), 3.006, q, qd, reference, run)
+    assert max(abs(a - b) for a, b in zip(third, second, strict=True)) <= 1.0 + 1e-12
+    assert late.rejoining(3.0 + 1.25 - 1e-9) and not late.rejoining(3.0 + 1.25)
+    assert law.estimates.theta_hat == before  # frozen through the rejoin

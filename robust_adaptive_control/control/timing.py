@@ -340,7 +340,10 @@ class LatePolicy:
         command = result.command
         if rejoining:
             previous = self.sent if self.sent is not None else (0.0,) * len(command)
-            step = s.torque_rate * s.dt * min(1 + verdict.missed, 1000)
+            # Steps elapsed since the last command sent; the first one after a stall starts
+            # from zero torque one step before it.
+            elapsed = 1 if kind is RESUME else min(1 + verdict.missed, 1000)
+            step = s.torque_rate * s.dt * elapsed
             command, limited = rate_limited(command, previous, step)
             self.rate_limited += limited
         self.sent = command

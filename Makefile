@@ -20,7 +20,7 @@ VENV_FLAGS :=
 ROS_REQS := -r requirements-ros.txt
 endif
 
-.PHONY: venv test lint demo reproduce bench clean
+.PHONY: venv test lint demo reproduce bench soak clean
 
 venv: $(STAMP)
 
@@ -46,6 +46,11 @@ reproduce: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py $(ARGS)
+
+# Long studies, never part of `make test` or `make bench`: 20 consecutive realtime demo runs of
+# arm_cartesian and joint_mrac (about an hour); ARGS='--load 1' with one CPU burner running.
+soak: $(STAMP)
+	$(PY) benchmarks/soak_demo_runs.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache

@@ -222,9 +222,11 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
     trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,
                   'duration': float(duration or scenario.duration), 'settle_time': SETTLE_TIME,
                   'use_sim_time': True}
-    # The run ends at the same simulation time in every process: the simulator stops stepping
-    # where the reference ends (duration + settle time), however late the others notice.
-    simulator['stop_time'] = trajectory['duration'] + SETTLE_TIME
+    if mode == 'realtime':
+        # The run ends at the same simulation time in every process: the simulator stops
+        # stepping where the reference ends (duration + settle time), however late the others
+        # notice. (Lockstep waits for every node anyway.)
+        simulator['stop_time'] = trajectory['duration'] + SETTLE_TIME
     out = {'recorder': {}, 'trajectory': trajectory, 'controller': controller,
            'simulator': simulator}
     for node, values in scenario.extra.items():

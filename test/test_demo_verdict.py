@@ -291,7 +291,7 @@ def test_the_set_up_lines_show_priorities_nice_and_the_loop(tmp_path):
     assert setup['controller_cpu_affinity'] == ''
     text = demo.describe_setup(setup, demo.parse_summary(GOOD_SUMMARY))
     lines = text.splitlines()
-    assert lines[2].startswith('simulator SCHED_FIFO 20, busy wait 0.3 ms; overruns 0')
+    assert lines[2].startswith('simulator SCHED_FIFO 20, busy wait 0 ms; overruns 0')
     assert lines[3] == ('loop      5750 steps: 5749 on time, 1 late, 1 missed; latency p50 / '
                         'p99 / max 120 / 410 / 2900 us; 0 under the command timeout')
     assert lines[4] == 'controller SCHED_FIFO 19'

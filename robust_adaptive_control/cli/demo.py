@@ -21,6 +21,13 @@ scenario's own length) and, in realtime, the loop's health at the plant (the sim
 (:data:`MAX_MISSED_PCT`, :data:`MAX_LATENCY_P99_MS`, :data:`MAX_OVERRUNS_PCT`; options
 ``--max-missed``, ``--max-latency-p99``, ``--max-overruns``).
 
+With ``--stall-controller T:D`` (realtime, separate processes) the demo injects a fault: at
+simulation time T it stops the controller process (SIGSTOP) and D seconds of wall time later
+lets it go on (SIGCONT; always sent, also when the run ends early or is interrupted). Such a run
+is judged on the stall aims (:data:`STALL_MAX_TORQUE`, :data:`STALL_MAX_RATE`,
+:data:`STALL_BACK_WITHIN`, figures of :func:`..analysis.stall.stall_metrics`) instead of the
+bands and the realtime health.
+
 Exit status: 0 the run completed and the verdict is PASS; 1 a node died, the run stalled or the
 bag could not be analysed; 2 bad options (argparse); 3 the run completed but a band or a
 realtime health check failed (or a health figure was not measured); 130 interrupted (Ctrl-C,
@@ -65,6 +72,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import get_rmw_implementation_identifier
 from robust_adaptive_control.analysis.bands import BandResult
@@ -73,6 +84,11 @@ from robust_adaptive_control.analysis.bands import format_value
 from robust_adaptive_control.analysis.bands import supplementary_metrics
 from robust_adaptive_control.analysis.bands import text_table
 from robust_adaptive_control.analysis.plots import plot_bag
+from robust_adaptive_control.analysis.stall import BACK_UNDER_THRESHOLD
+from robust_adaptive_control.analysis.stall import KEYS as STALL_KEYS
+from robust_adaptive_control.analysis.stall import MIN_STALL_STEPS
+from robust_adaptive_control.analysis.stall import stall_metrics
+from robust_adaptive_control.analysis.stall import UNITS as STALL_UNITS
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.analyze import format_table
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
@@ -94,6 +110,7 @@ from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
 from robust_adaptive_control.recording.bag_reader import message_counts
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.recording.recover import recover_bag
+from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
 PROG = 'demo'
@@ -120,6 +137,17 @@ MAX_OVERRUNS_PCT = 0.5  # % of steps: periods the simulator itself skipped
 VERDICT_BANDS_NAMED = 3  # failed bands named in the verdict line (the rest are counted)
 RECORDED_BY_SIMULATOR = ('joint_states', '/clock', 'end_effector')
 SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
+# The aims of a stall run (--stall-controller), judged instead of the bands and the realtime
+# health; docs/demo.md ("Stall injection") says why these values.
+STALL_MAX_TORQUE = 15.0  # N m, largest |torque| applied after the resume
+STALL_MAX_RATE = 10.0  # rad/s, largest |joint rate| after the resume
+STALL_BACK_WITHIN = 2.0  # s after the resume by which the tip error stays below 1 cm
+STALL_ERROR_THRESHOLD = BACK_UNDER_THRESHOLD  # m, the 1 cm of STALL_BACK_WITHIN
+# /clock for the monitor: newest only, best effort (compatible with the simulator's reliable
+# writer, which then never waits for this reader's acknowledgements).
+MONITOR_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                               reliability=ReliabilityPolicy.BEST_EFFORT,
+                               durability=DurabilityPolicy.VOLATILE)
 
 
 # ---------------------------------------------------------------- options
@@ -148,6 +176,42 @@ class Thresholds:
 
 
 @dataclass(frozen=True)
+class StallPlan:
+    """
+    The fault of ``--stall-controller T:D``: the controller process stopped for a while.
+
+    :param at: simulation time at which the controller is stopped (SIGSTOP) (s), >= 0.
+    :param duration: wall time it stays stopped before SIGCONT (s), > 0.
+    """
+
+    at: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.at) and self.at >= 0.0):
+            raise ValueError(f'T must be a finite number >= 0 (got {self.at})')
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
+            raise ValueError(f'D must be a finite number > 0 (got {self.duration})')
+
+    @classmethod
+    def parse(cls, text: str) -> StallPlan:
+        """
+        Read ``T:D`` (``1.5:2.0``: stop at 1.5 s of simulation time for 2 s of wall time).
+
+        :raises ValueError: not two numbers separated by ``:``, T < 0, D <= 0, or non-finite.
+        """
+        parts = text.split(':')
+        if len(parts) != 2:
+            raise ValueError(f'expected T:D, two numbers separated by a colon (got {text!r})')
+        try:
+            at, duration = (float(part) for part in parts)
+        except ValueError:
+            raise ValueError(f'expected T:D, two numbers separated by a colon (got {text!r})'
+                             ) from None
+        return cls(at, duration)
+
+
+@dataclass(frozen=True)
 class DemoOptions:
     """
     What to run.
@@ -162,6 +226,7 @@ class DemoOptions:
     :param domain_id: ROS domain of the run.
     :param clock_period: simulation time between two ``/clock`` messages (s).
     :param thresholds: the realtime health thresholds of the verdict.
+    :param stall: the controller stall to inject (``--stall-controller``), None for none.
     """
 
     scenario: DemoScenario
@@ -174,6 +239,7 @@ class DemoOptions:
     domain_id: int
     clock_period: float = CLOCK_PERIOD
     thresholds: Thresholds = Thresholds()
+    stall: StallPlan | None = None
 
     @property
     def mode(self) -> str:
@@ -280,6 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--max-overruns', type=float, metavar='PCT', default=MAX_OVERRUNS_PCT,
                         help='realtime verdict: largest share of skipped periods, in %% of the '
                              'steps (default: %(default)s)')
+    parser.add_argument('--stall-controller', metavar='T:D',
+                        help='fault injection (realtime, separate processes): stop the '
+                             'controller process (SIGSTOP) when the simulation time reaches T s, '
+                             'let it go on (SIGCONT) D s of wall time later; the run is judged '
+                             'on the stall aims instead of the bands and the realtime health')
     return parser
 
 
@@ -315,13 +386,26 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
             parser.error(f'{option} must be a finite number >= 0 (got {value})')
     thresholds = Thresholds(missed_pct=args.max_missed, latency_p99_ms=args.max_latency_p99,
                             overruns_pct=args.max_overruns)
+    duration = args.duration or scenario.duration
+    stall = None
+    if args.stall_controller is not None:
+        try:
+            stall = StallPlan.parse(args.stall_controller)
+        except ValueError as err:
+            parser.error(f'--stall-controller: {err}')
+        if args.lockstep or args.composed:
+            parser.error('--stall-controller needs a realtime run of separate processes (not '
+                         '--lockstep, not --composed): it stops the controller process')
+        if stall.at >= duration + SETTLE_TIME:
+            parser.error(f'--stall-controller: T = {stall.at:g} s is not before the end of the '
+                         f'run ({duration + SETTLE_TIME:g} s of simulation time)')
     output = args.output if args.output is not None else default_output()
     if output.exists():
         parser.error(f'the run folder {output} exists already: choose another --output')
-    return DemoOptions(scenario=scenario, duration=args.duration or scenario.duration,
+    return DemoOptions(scenario=scenario, duration=duration,
                        lockstep=args.lockstep, composed=args.composed, output=output,
                        figures=not args.no_figures, realtime=realtime, domain_id=domain,
-                       clock_period=args.clock_period, thresholds=thresholds)
+                       clock_period=args.clock_period, thresholds=thresholds, stall=stall)
 
 
 # ---------------------------------------------------------------- parameters as arguments
@@ -441,6 +525,9 @@ class RunResult:
     :param recorder_ok: the recorder finished the bag itself.
     :param nice: niceness per node as measured while the run went (``demo``: this process's
         monitor); None for a node whose process was gone.
+    :param stall: a stall run's injection as it went (:meth:`ControllerStall.to_dict`), None
+        without ``--stall-controller``.
+    :param controller_counts: a stall run's controller ``final counts`` (``stalls`` ...).
     """
 
     ended: bool = False
@@ -450,6 +537,8 @@ class RunResult:
     notes: list[str] = field(default_factory=list)
     recorder_ok: bool = True
     nice: dict[str, int | None] = field(default_factory=dict)
+    stall: dict[str, Any] | None = None
+    controller_counts: dict[str, int] = field(default_factory=dict)
 
 
 class StopFlag:
@@ -577,23 +666,107 @@ class NodeProcess:
                 f'of {self.log}:\n{log_tail(self.log)}')
 
 
+class ControllerStall:
+    """
+    The ``--stall-controller`` fault: SIGSTOP to the controller, SIGCONT a wall time later.
+
+    SIGSTOP once the simulation time reaches ``plan.at``, SIGCONT ``plan.duration`` s of wall
+    time after it. Plain Python: the run feeds it the simulation time and sends the signals.
+
+    :param plan: when and for how long.
+    :param send: sends a signal to the controller process (``send(signal.SIGSTOP)``).
+    :param clock: wall clock (s), monotonic.
+    """
+
+    def __init__(self, plan: StallPlan, send: Callable[[int], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.plan = plan
+        self._send = send
+        self._clock = clock
+        self.stopped_at_sim: float | None = None
+        self.resumed_at_sim: float | None = None
+        self.stopped_wall: float | None = None
+        self.stopped_for: float | None = None
+        self.resumed_early = False
+
+    @property
+    def stopped(self) -> bool:
+        """The controller is stopped now (SIGSTOP sent, SIGCONT not yet)."""
+        return self.stopped_wall is not None and self.stopped_for is None
+
+    def update(self, sim_time: float | None) -> None:
+        """
+        Act on the simulation time seen now (s; None before the first ``/clock``).
+
+        Sends SIGSTOP once ``sim_time >= plan.at``, SIGCONT once ``plan.duration`` of wall time
+        has passed since; at most one of each.
+        """
+        if self.stopped_wall is None:
+            if sim_time is not None and sim_time >= self.plan.at:
+                self._send(signal.SIGSTOP)
+                self.stopped_wall = self._clock()
+                self.stopped_at_sim = sim_time
+        elif self.stopped and self._clock() - self.stopped_wall >= self.plan.duration:
+            self.resume(sim_time)
+
+    def wait_time(self) -> float | None:
+        """Wall time until the SIGCONT is due (s, >= 0), None while none is pending."""
+        if not self.stopped:
+            return None
+        return max(0.0, self.stopped_wall + self.plan.duration - self._clock())
+
+    def resume(self, sim_time: float | None, early: bool = False) -> bool:
+        """
+        Send SIGCONT if the controller is stopped (always safe to call; sends it only once).
+
+        :param sim_time: the simulation time seen now (s), recorded as ``resumed_at_sim``.
+        :param early: the run ends (or failed) before ``plan.duration`` was over.
+        :return: whether SIGCONT was sent now.
+        """
+        if not self.stopped:
+            return False
+        try:
+            self._send(signal.SIGCONT)
+        finally:
+            self.stopped_for = self._clock() - self.stopped_wall
+            self.resumed_at_sim = sim_time
+            self.resumed_early = early and self.stopped_for < self.plan.duration
+        return True
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the set-up record: ``at``, ``for`` (s), the simulation times seen."""
+        return {'at': self.plan.at, 'for': self.plan.duration,
+                'stopped_at_sim': self.stopped_at_sim, 'resumed_at_sim': self.resumed_at_sim,
+                'stopped_for_wall': self.stopped_for, 'resumed_early': self.resumed_early}
+
+
 class MonitorNode(Node):
     """
     The demo's own node: follows ``simulator/status`` and looks at the ROS graph.
 
+    :param follow_clock: also follow the simulation time on ``/clock`` (:attr:`sim_time`;
+        the trigger of ``--stall-controller``). Off otherwise: no extra reader for the run.
     :param kwargs: passed to ``Node.__init__`` (``context``).
     """
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, follow_clock: bool = False, **kwargs: Any) -> None:
         super().__init__('demo_monitor', **kwargs)
         self.status: dict[str, str] = {}
+        self.sim_time: float | None = None
         self.create_subscription(DiagnosticStatus, 'simulator/status', self._on_status,
                                  STATUS_QOS)
+        if follow_clock:
+            self.create_subscription(ClockMsg, '/clock', self._on_clock, MONITOR_CLOCK_QOS)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         self.status = {item.key: item.value for item in msg.values}
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t = msg.clock.sec + msg.clock.nanosec * 1e-9
+        if self.sim_time is None or t > self.sim_time:
+            self.sim_time = t
 
     @property
     def started(self) -> bool:
@@ -683,11 +856,13 @@ class ProcessRun:
         self.procs: dict[str, NodeProcess] = {}
         self.result = RunResult()
         self.dead: str | None = None
+        self.stall = (None if options.stall is None
+                      else ControllerStall(options.stall, self._signal_controller))
 
     def run(self) -> RunResult:
         """Start, watch and stop the nodes; the bag is finished (or left for recovery)."""
         context = init_context(self.options.domain_id)
-        self.monitor = MonitorNode(context=context)
+        self.monitor = MonitorNode(follow_clock=self.stall is not None, context=context)
         try:
             started = self._start()
             self._record_nice()
@@ -695,10 +870,40 @@ class ProcessRun:
                 self._watch()
         finally:
             self.progress.close()
-            self._stop_all()
-            self.monitor.destroy_node()
-            rclpy.try_shutdown(context=context)
+            try:
+                self._end_stall()  # first: a stopped controller would not stop on SIGINT
+            finally:
+                self._stop_all()
+                self.monitor.destroy_node()
+                rclpy.try_shutdown(context=context)
         return self.result
+
+    def _signal_controller(self, sig: int) -> None:
+        """Send ``sig`` to the controller process while it runs (SIGSTOP / SIGCONT)."""
+        proc = self.procs.get('controller')
+        if proc is None or proc.poll() is not None:
+            return
+        try:
+            proc.popen.send_signal(sig)
+        except ProcessLookupError:  # it ended in between
+            pass
+
+    def _end_stall(self) -> None:
+        """At the end of the run (normal, failed or interrupted): SIGCONT if still stopped."""
+        stall = self.stall
+        if stall is None:
+            return
+        if stall.resume(self.monitor.sim_time, early=True) and stall.resumed_early:
+            self.result.notes.append(
+                f'the run ended while the controller was stopped: SIGCONT sent after '
+                f'{stall.stopped_for:.2f} s instead of {stall.plan.duration:g} s')
+        elif stall.stopped_wall is None:
+            seen = self.monitor.sim_time
+            self.result.notes.append(
+                f'the controller was never stopped: the run ended before the stall time '
+                f'{stall.plan.at:g} s (simulation time seen '
+                f'{"none" if seen is None else f"{seen:.3f} s"})')
+        self.result.stall = stall.to_dict()
 
     def _launch(self, name: str) -> None:
         self.procs[name] = NodeProcess(name, ros_arguments(name, self.parameters[name]),
@@ -771,12 +976,25 @@ class ProcessRun:
         return True
 
     def _watch(self) -> None:
-        """Follow the run until the trajectory node exits, a node dies, or a stop."""
+        """
+        Follow the run until the trajectory node exits, a node dies, or a stop.
+
+        A stall run's stopped controller is neither dead (``poll`` does not report a stopped
+        child) nor a stalled run: the realtime simulator keeps stepping without it (under its
+        timeout brake), so its steps still advance.
+        """
         last_step, last_change = None, time.monotonic()
+        stall = self.stall
         while self._healthy():
-            self.monitor.spin(POLL_PERIOD)
+            wait = None if stall is None else stall.wait_time()
+            self.monitor.spin(POLL_PERIOD if wait is None else min(POLL_PERIOD, wait))
+            note = self.monitor.note()
+            if stall is not None:
+                stall.update(self.monitor.sim_time)
+                if stall.stopped:
+                    note += ', controller stopped (SIGSTOP)'
             status = self.monitor.status
-            self.progress.update(float(status.get('sim_time', 0.0)), self.monitor.note())
+            self.progress.update(float(status.get('sim_time', 0.0)), note)
             step = status.get('step')
             if step != last_step:
                 last_step, last_change = step, time.monotonic()
@@ -817,6 +1035,10 @@ class ProcessRun:
         if sim is not None:
             self.result.counts = parse_summary(
                 sim.log.read_text(encoding='utf-8', errors='replace'))
+        controller = self.procs.get('controller')
+        if controller is not None and self.stall is not None:
+            self.result.controller_counts = parse_summary(
+                controller.log.read_text(encoding='utf-8', errors='replace'))
 
 
 @contextmanager
@@ -972,13 +1194,19 @@ def _number(value: float) -> str:
     return f'{value:.3g}' if abs(value) >= 1e-4 or value == 0.0 else f'{value:.1e}'
 
 
+def _shown(value: float, unit: str, count: int | None = None) -> str:
+    """Show a figure with its unit; for a share, the count and the share unless it is 0."""
+    shown = f'{_number(value)} {unit}'
+    if count is not None:
+        shown = f'{count}' if count == 0 else f'{count} = {shown}'
+    return shown
+
+
 def _check(name: str, label: str, value: float | None, limit: float, unit: str,
            count: int | None = None) -> HealthCheck:
     if value is None:
         return HealthCheck(name, None, limit, unit, f'{label} not measured', count)
-    shown = f'{_number(value)} {unit}'
-    if count is not None:  # a share: show the count, and the share unless it is 0
-        shown = f'{count}' if count == 0 else f'{count} = {shown}'
+    shown = _shown(value, unit, count)
     bound = f'{_number(limit)} {unit}'
     text = (f'{label} {shown} (<= {bound})' if value <= limit
             else f'{label} {shown} > {bound}')
@@ -1052,6 +1280,8 @@ class Verdict:
     :param thresholds: the health thresholds.
     :param reason: for a run that did not complete (a dead node, a stall, an unreadable bag,
         an interruption), why; None for a completed run.
+    :param aims: a stall run's aims (:func:`judge_stall`; empty otherwise), judged instead of
+        the bands and the health.
     """
 
     ok: bool
@@ -1060,6 +1290,7 @@ class Verdict:
     health: tuple[HealthCheck, ...] = ()
     thresholds: Thresholds = Thresholds()
     reason: str | None = None
+    aims: tuple[HealthCheck, ...] = ()
 
     @property
     def failed_bands(self) -> list[BandResult]:
@@ -1072,14 +1303,18 @@ class Verdict:
         return [c for c in self.health if not c.passed]
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON form, for ``metrics.json``."""
-        return {'ok': self.ok, 'line': self.line, 'reason': self.reason,
-                'bands_passed': len(self.bands) - len(self.failed_bands),
-                'bands_total': len(self.bands),
-                'failed_bands': [r.to_dict() for r in self.failed_bands],
-                'health': [c.to_dict() for c in self.health],
-                'failed_health': [c.to_dict() for c in self.failed_health],
-                'thresholds': self.thresholds.to_dict()}
+        """JSON form, for ``metrics.json`` (``stall_aims``, ``failed_stall_aims``: stall runs)."""
+        out = {'ok': self.ok, 'line': self.line, 'reason': self.reason,
+               'bands_passed': len(self.bands) - len(self.failed_bands),
+               'bands_total': len(self.bands),
+               'failed_bands': [r.to_dict() for r in self.failed_bands],
+               'health': [c.to_dict() for c in self.health],
+               'failed_health': [c.to_dict() for c in self.failed_health],
+               'thresholds': self.thresholds.to_dict()}
+        if self.aims:
+            out['stall_aims'] = [c.to_dict() for c in self.aims]
+            out['failed_stall_aims'] = [c.to_dict() for c in self.aims if not c.passed]
+        return out
 
 
 def judge(scenario: str, mode: str, bands: list[BandResult] | tuple[BandResult, ...],
@@ -1120,6 +1355,75 @@ def judge(scenario: str, mode: str, bands: list[BandResult] | tuple[BandResult, 
     ok = not failed and not unhealthy
     line = f'{PROG}: {"PASS" if ok else "FAIL"}  {scenario} {mode}: {band_part}; {health_part}'
     return Verdict(ok, line, bands, health, thresholds)
+
+
+def stall_aims(figures: Mapping[str, Any] | None) -> list[HealthCheck]:
+    """
+    Check a stall run's recovery against the aims (docs/demo.md, "Stall injection").
+
+    - ``peak_torque_after`` <= :data:`STALL_MAX_TORQUE` (N m);
+    - ``peak_rate_after`` <= :data:`STALL_MAX_RATE` (rad/s);
+    - ``back_under`` (below :data:`STALL_ERROR_THRESHOLD`) <= :data:`STALL_BACK_WITHIN` (s).
+
+    :param figures: :func:`..analysis.stall.stall_metrics` of the run, None when the bag shows
+        no stall (every aim is then not measured, and fails).
+    :return: the three checks, in that order.
+    """
+    figures = figures or {}
+    cm = f'{STALL_ERROR_THRESHOLD * 100:g} cm'
+    back = figures.get('back_under')
+    checks = [
+        _check('peak_torque_after', 'peak torque after the resume',
+               figures.get('peak_torque_after'), STALL_MAX_TORQUE, 'N m'),
+        _check('peak_rate_after', 'peak joint rate after the resume',
+               figures.get('peak_rate_after'), STALL_MAX_RATE, 'rad/s'),
+    ]
+    if back is None:
+        never = figures.get('resume') is not None
+        checks.append(HealthCheck(
+            'back_under', None, STALL_BACK_WITHIN, 's',
+            f'never back under {cm} after the resume' if never else
+            f'back under {cm} not measured'))
+    else:
+        text = (f'back under {cm} {_number(back)} s after the resume '
+                + (f'(<= {_number(STALL_BACK_WITHIN)} s)' if back <= STALL_BACK_WITHIN
+                   else f'> {_number(STALL_BACK_WITHIN)} s'))
+        checks.append(HealthCheck('back_under', back, STALL_BACK_WITHIN, 's', text))
+    return checks
+
+
+def judge_stall(scenario: str, mode: str, figures: Mapping[str, Any] | None,
+                plan: StallPlan, counts: Mapping[str, int],
+                thresholds: Thresholds = Thresholds()) -> Verdict:
+    """
+    Judge a completed stall run on its aims (:func:`stall_aims`), not on bands or health.
+
+    A stall run has no bands (its reference length and its course differ from the headless
+    twin's) and its realtime health is broken by design (every step of the stall is missed);
+    the line shows the health figures without judging them. A PASS line shows the three aims,
+    a FAIL line the failed ones.
+
+    :param figures: :func:`..analysis.stall.stall_metrics` of the run (None: no stall found).
+    :param plan: the injected stall, for the line.
+    :param counts: the simulator's final counters (health figures, shown only).
+    """
+    aims = tuple(stall_aims(figures))
+    failed = [c for c in aims if not c.passed]
+    where = f'{scenario} {mode}: stall at {plan.at:g} s for {plan.duration:g} s'
+    if figures is None:
+        aim_part = (f'no controller stall in the bag (no {MIN_STALL_STEPS} consecutive '
+                    f'unanswered steps)')
+    else:
+        aim_part = ', '.join(c.text for c in (failed or aims))
+    shown = []
+    for check in health_checks(counts, thresholds):
+        label = check.name.replace('_', ' ')  # missed, latency p99, overruns
+        shown.append(f'{label} not measured' if check.value is None else
+                     f'{label} {_shown(check.value, check.unit, check.count)}')
+    ok = not failed
+    line = (f'{PROG}: {"PASS" if ok else "FAIL"}  {where}; {aim_part}; health not judged: '
+            f'{", ".join(shown)}')
+    return Verdict(ok, line, thresholds=thresholds, aims=aims)
 
 
 def incomplete_verdict(scenario: str, mode: str, reason: str, *, interrupted: bool = False,
@@ -1175,11 +1479,14 @@ def unrecorded(table: Mapping[str, Mapping[str, int | None]]) -> int | None:
 
 
 def setup_description(options: DemoOptions,
-                      nice: Mapping[str, int | None] | None = None) -> dict[str, Any]:
+                      nice: Mapping[str, int | None] | None = None,
+                      stall: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """
     Describe the set-up that ran, for the report and ``metrics.json``.
 
     :param nice: the niceness measured per node (:attr:`RunResult.nice`).
+    :param stall: a stall run's injection as it went (:attr:`RunResult.stall`), recorded as
+        ``stall_controller``; without it the plan alone when ``options.stall`` is set.
     """
     spec = options.scenario
     simulator = yaml.safe_load(config_file('simulator').read_text(encoding='utf-8'))
@@ -1200,6 +1507,10 @@ def setup_description(options: DemoOptions,
                      controller_realtime_priority=controller.get('realtime_priority', 0),
                      controller_cpu_affinity=controller.get('cpu_affinity', ''))
     setup['nice'] = dict(nice or {})
+    if options.stall is not None:
+        setup['stall_controller'] = dict(stall) if stall is not None else {
+            'at': options.stall.at, 'for': options.stall.duration, 'stopped_at_sim': None,
+            'resumed_at_sim': None}
     return setup
 
 
@@ -1236,6 +1547,16 @@ def describe_setup(setup: Mapping[str, Any], counts: Mapping[str, int]) -> str:
     if nice:
         lines.append('nice      ' + ', '.join(
             f'{name} {"?" if value is None else value}' for name, value in nice.items()))
+    stall = setup.get('stall_controller')
+    if stall:
+        def at(value: float | None) -> str:
+            return 'never' if value is None else f'at t = {value:.3f} s'
+
+        held = stall.get('stopped_for_wall')
+        lines.append(f'stall     controller SIGSTOP at {stall["at"]:g} s for {stall["for"]:g} s '
+                     f'of wall time: sent {at(stall["stopped_at_sim"])}, SIGCONT '
+                     f'{at(stall["resumed_at_sim"])}'
+                     + ('' if held is None else f' ({held:.2f} s later)'))
     return '\n'.join(lines)
 
 
@@ -1257,8 +1578,12 @@ def format_counts(table: Mapping[str, Mapping[str, int | None]]) -> str:
 
 
 def band_results(options: DemoOptions, log: Any, metrics: Mapping[str, Any]) -> list[Any]:
-    """Check the headless twin's acceptance bands, for runs of the scenario's own length."""
-    if options.duration != options.scenario.duration:
+    """
+    Check the headless twin's acceptance bands, for runs of the scenario's own length.
+
+    None for a stall run: the twin has no stall.
+    """
+    if options.duration != options.scenario.duration or options.stall is not None:
         return []
     values = {**metrics, **supplementary_metrics(log), **(metrics.get('actuator_failure') or {})}
     return evaluate_bands({options.scenario.headless: values})
@@ -1294,8 +1619,56 @@ def exit_status(result: RunResult, verdict: Verdict | None = None) -> int:
     return EXIT_INTERRUPTED if result.failure is None and result.interrupted else EXIT_FAILED
 
 
-def run_verdict(options: DemoOptions, result: RunResult, bands: list[BandResult]) -> Verdict:
-    """Return the verdict of a run: :func:`judge` when it completed, else why it did not."""
+def stall_figures(options: DemoOptions, result: RunResult, log: Any) -> dict[str, Any] | None:
+    """
+    Return a stall run's figures (``stall`` in ``metrics.json``); None for other runs.
+
+    The keys of :func:`..analysis.stall.stall_metrics` (None each when the bag shows no
+    stall), ``found``, ``controller_stalls`` (the controller's ``final counts``) and
+    ``brake_steps`` (the simulator's).
+    """
+    if options.stall is None:
+        return None
+    figures = stall_metrics(log, threshold=STALL_ERROR_THRESHOLD)
+    out = dict.fromkeys(STALL_KEYS) if figures is None else dict(figures)
+    out.update(found=figures is not None,
+               controller_stalls=result.controller_counts.get('stalls'),
+               brake_steps=result.counts.get('brake_steps'))
+    return out
+
+
+def format_stall(figures: Mapping[str, Any], verdict: Verdict) -> str:
+    """Format the ``stall`` section of the report: the figures, the aims next to theirs."""
+    if not figures.get('found'):
+        lines = [f'stall: none found in the bag (no {MIN_STALL_STEPS} consecutive unanswered '
+                 f'steps)']
+    else:
+        lines = ['stall (the controller stopped; tip error against the planned reference):']
+        aims = {c.name: c for c in verdict.aims}
+        for key in STALL_KEYS:
+            value = figures.get(key)
+            unit = STALL_UNITS[key]
+            shown = ('-' if value is None else str(value) if isinstance(value, int)
+                     else format_value(value))
+            row = f'  {key:<18} {shown:>10} {unit:<6}'
+            aim = aims.get(key)
+            if aim is not None:
+                row += (f'  aim <= {_number(aim.limit)} {aim.unit}: '
+                        f'{"met" if aim.passed else "missed"}')
+            lines.append(row.rstrip())
+    lines.append(f'  controller stalls {figures.get("controller_stalls", "?")} (its final '
+                 f'counts), simulator brake steps {figures.get("brake_steps", "?")}')
+    return '\n'.join(lines)
+
+
+def run_verdict(options: DemoOptions, result: RunResult, bands: list[BandResult],
+                stall: Mapping[str, Any] | None = None) -> Verdict:
+    """
+    Return the verdict of a run: :func:`judge` when it completed, else why it did not.
+
+    A completed stall run (``options.stall``) gets :func:`judge_stall` on ``stall``
+    (:func:`stall_figures`) instead.
+    """
     name, mode = options.scenario.name, options.mode
     if result.failure is not None:
         return incomplete_verdict(name, mode, short_reason(result.failure),
@@ -1305,6 +1678,10 @@ def run_verdict(options: DemoOptions, result: RunResult, bands: list[BandResult]
                   else 'the reference did not end')
         return incomplete_verdict(name, mode, reason, interrupted=result.interrupted,
                                   thresholds=options.thresholds)
+    if options.stall is not None:
+        found = stall is not None and stall.get('found')
+        return judge_stall(name, mode, stall if found else None, options.stall, result.counts,
+                           options.thresholds)
     return judge(name, mode, bands, result.counts, options.thresholds)
 
 
@@ -1321,8 +1698,10 @@ def print_notes(result: RunResult) -> None:
 
 
 def print_report(options: DemoOptions, setup: Mapping[str, Any], result: RunResult,
-                 metrics: Mapping[str, Any], table: Mapping[str, Any], bands: list[Any]) -> None:
-    """Print the set-up, the metrics table, the message counts and the bands."""
+                 metrics: Mapping[str, Any], table: Mapping[str, Any], bands: list[Any],
+                 stall: Mapping[str, Any] | None = None, verdict: Verdict | None = None
+                 ) -> None:
+    """Print the set-up, the metrics table, the message counts, the bands or the stall."""
     print(describe_setup(setup, result.counts))
     print()
     print(format_table({options.scenario.name: metrics}))
@@ -1334,6 +1713,9 @@ def print_report(options: DemoOptions, setup: Mapping[str, Any], result: RunResu
                  else 'CONTROL_SPEC.md section 5')
         print(f'acceptance bands of {options.scenario.headless} ({where}):')
         print(text_table(bands), end='')
+    if stall is not None:
+        print()
+        print(format_stall(stall, verdict if verdict is not None else Verdict(False, '')))
 
 
 def write_figures(options: DemoOptions, log: Any) -> list[Path]:
@@ -1353,7 +1735,7 @@ def report(options: DemoOptions, result: RunResult) -> int:
     """
     if result.failure is not None:
         print(f'{PROG}: error: {result.failure}', file=sys.stderr)
-    setup = setup_description(options, result.nice)
+    setup = setup_description(options, result.nice, result.stall)
     record: dict[str, Any] = {**setup, 'ended': result.ended, 'failure': result.failure,
                               'notes': result.notes, 'simulator_counts': result.counts}
     try:
@@ -1376,12 +1758,15 @@ def report(options: DemoOptions, result: RunResult) -> int:
         print(f'{PROG}: warning: {bag}: {warning}', file=sys.stderr)
     table = published_and_recorded(result.counts, recorded)
     bands = band_results(options, log, metrics)
-    verdict = run_verdict(options, result, bands)
+    stall = stall_figures(options, result, log)
+    verdict = run_verdict(options, result, bands, stall)
     record.update(metrics)
     record.update(bag=str(bag), published_and_recorded=table,
-                  unrecorded_messages=unrecorded(table), bands=[r.to_dict() for r in bands],
-                  verdict=verdict.to_dict())
-    print_report(options, setup, result, metrics, table, bands)
+                  unrecorded_messages=unrecorded(table), bands=[r.to_dict() for r in bands])
+    if stall is not None:
+        record['stall'] = stall
+    record['verdict'] = verdict.to_dict()
+    print_report(options, setup, result, metrics, table, bands, stall, verdict)
     figures = write_figures(options, log)
     write_json(options.output / 'metrics.json', {options.scenario.name: record})
     print(f'\n{PROG}: wrote {options.output}: bag {bag.name}/, metrics.json, '

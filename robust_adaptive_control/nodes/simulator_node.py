@@ -681,10 +681,12 @@ class SimulatorNode(Node):
                     and step < self._command_step):
             self._ignore(step, k)
             return
+        if self._lockstep and self.ended:
+            self.ignored += 1  # the run is over: no step after stop_time
+            return
         self.accepted += 1
         if self._lockstep:
-            if not self.ended:
-                self._advance(tuple(values))
+            self._advance(tuple(values))
             return
         self.loop.answered(step)
         slot = step % ANSWER_RING

@@ -1,0 +1,140 @@
+"""
+Controller stalls in the realtime demo: how the loop comes back after its controller stopped.
+
+Run: ``.venv/bin/python benchmarks/bench_stall.py [--repeats 5] [--stall 1.5:2.0]
+[--duration 6] [--load 0]``. Not a test: it prints numbers and asserts nothing. Every DDS
+process it starts stays on localhost, in a ROS domain of its own.
+
+Each repeat is one ``demo --stall-controller T:D --duration S --no-figures`` (4 processes, the
+default realtime set-up): the demo stops the controller process at simulation time T for D s
+of wall time (docs/demo.md, "Stall injection"). Its ``metrics.json`` gives the stall figures
+(``stall``: analysis/stall.py; times in s, tip errors in m, torque in N m, rates in rad/s),
+the simulator's brake steps, the controller's stall count and the verdict on the three stall
+aims (peak torque after the resume <= 15 N m, joint rates <= 10 rad/s, tip back under 1 cm
+within 2 s). The table gives one row per repeat, then the median and spread (min..max) of each
+figure and how many repeats met all three aims.
+
+``--load K`` starts K CPU-burning processes (``while True: pass``) at normal priority for the
+whole benchmark, as a user's busy machine would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import statistics
+import subprocess
+import sys
+import tempfile
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = 'arm_cartesian'
+FIGURES = (('stall_start', 's', 3), ('resume', 's', 3), ('stall_steps', '', 0),
+           ('error_at_resume', 'm', 4), ('error_max_during', 'm', 4),
+           ('peak_torque_after', 'N m', 2), ('peak_rate_after', 'rad/s', 2),
+           ('back_under', 's', 3))
+AIMS = ('peak_torque_after', 'peak_rate_after', 'back_under')
+
+
+def environment(domain: int) -> dict[str, str]:
+    """Child environment: localhost discovery, a domain of its own."""
+    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+
+
+def stall_run(stall: str, duration: float, domain: int) -> dict[str, Any]:
+    """One demo stall run; returns its exit status, verdict line, stall figures and aims."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / 'run'
+        proc = subprocess.run(
+            [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--scenario', SCENARIO,
+             '--duration', str(duration), '--stall-controller', stall, '--no-figures',
+             '--output', str(out), '--domain-id', str(domain)], env=environment(domain),
+            capture_output=True, text=True, timeout=duration + 180.0)
+        verdict_line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ''
+        try:
+            record = json.loads((out / 'metrics.json').read_text())[SCENARIO]
+        except (OSError, ValueError, KeyError):
+            return {'rc': proc.returncode, 'verdict': verdict_line, 'stall': {}, 'aims': {},
+                    'injected': {}, 'brake_steps': None}
+        verdict = record.get('verdict') or {}
+        aims = {c['name']: c['passed'] for c in verdict.get('stall_aims', [])}
+        return {'rc': proc.returncode, 'verdict': verdict_line, 'ok': verdict.get('ok'),
+                'stall': record.get('stall') or {}, 'aims': aims,
+                'injected': record.get('stall_controller') or {},
+                'brake_steps': (record.get('simulator_counts') or {}).get('brake_steps')}
+
+
+def burners(count: int) -> list[subprocess.Popen]:
+    """Start ``count`` CPU-burning processes at normal priority."""
+    return [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(count)]
+
+
+def _value(value: Any, digits: int) -> str:
+    if value is None:
+        return '-'
+    return f'{value:.{digits}f}' if digits else str(value)
+
+
+def row_text(index: int, run: dict[str, Any]) -> str:
+    """One repeat: the stall figures, the aims met, the controller stalls, the verdict."""
+    stall = run['stall']
+    figures = ', '.join(f'{name} {_value(stall.get(name), digits)}{" " + unit if unit else ""}'
+                        for name, unit, digits in FIGURES)
+    met = ''.join('+' if run['aims'].get(name) else '-' for name in AIMS)
+    return (f'repeat {index}: {figures}; aims {met} (torque, rate, back under); controller '
+            f'stalls {stall.get("controller_stalls")}, brake steps {run["brake_steps"]}; rc '
+            f'{run["rc"]}: {run["verdict"]}')
+
+
+def spread(values: list[float], digits: int) -> str:
+    """Median and min..max of the known values."""
+    if not values:
+        return 'not measured'
+    return (f'median {_value(statistics.median(values), digits or 1)} (min '
+            f'{_value(min(values), digits)}, max {_value(max(values), digits)}), '
+            f'{len(values)} values')
+
+
+def main() -> int:
+    """Run the stall repeats; print one row per repeat, then medians and spreads."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--repeats', type=int, default=5, metavar='N')
+    parser.add_argument('--stall', default='1.5:2.0', metavar='T:D',
+                        help="the demo's --stall-controller (default: %(default)s)")
+    parser.add_argument('--duration', type=float, default=6.0, metavar='S',
+                        help='seconds of reference (default: %(default)s)')
+    parser.add_argument('--load', type=int, default=0, metavar='K',
+                        help='CPU burners at normal priority')
+    args = parser.parse_args()
+    base = 150 + os.getpid() % 50
+    load = burners(args.load)
+    runs = []
+    try:
+        for r in range(args.repeats):
+            run = stall_run(args.stall, args.duration, base + r)
+            runs.append(run)
+            print(row_text(r + 1, run), flush=True)
+    finally:
+        for proc in load:
+            proc.kill()
+        for proc in load:
+            proc.wait()
+    print(f'\n{args.repeats} repeats, --stall-controller {args.stall}, {args.duration:g} s of '
+          f'reference, load {args.load}:')
+    for name, unit, digits in FIGURES:
+        values = [run['stall'][name] for run in runs if run['stall'].get(name) is not None]
+        print(f'{name + (f" ({unit})" if unit else ""):<26} {spread(values, digits)}')
+    all_met = sum(bool(run['aims']) and all(run['aims'].get(a) for a in AIMS) for run in runs)
+    for name in AIMS:
+        print(f'aim {name:<22} met in {sum(bool(run["aims"].get(name)) for run in runs)} of '
+              f'{len(runs)}')
+    print(f'all three aims met         {all_met} of {len(runs)}')
+    print(f'demo verdicts PASS         {sum(run["rc"] == 0 for run in runs)} of {len(runs)}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

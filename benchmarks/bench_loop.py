@@ -9,10 +9,11 @@ Each repeat, in this order, minutes apart at most:
 
 1. **bare ping-pong**: two processes with the loop's message types and nothing else. The
    pinger publishes a ``JointState`` of 3 joints on absolute 1 ms deadlines, paced as the
-   simulator paces its steps (sleep in the executor, then poll the last ``--busy-wait`` of the
-   period); the ponger answers each state with a ``Float64MultiArray`` of 2 values tagged with
-   the state's stamp, as the controller does. Same scheduling as the demo: the pinger at the
-   simulator's SCHED_FIFO priority, the ponger at the controller's (when permitted).
+   simulator paces its steps (sleep in the executor; ``--busy-wait`` polls the end of the
+   period instead); the ponger answers each state with a ``Float64MultiArray`` of 2 values
+   tagged with the state's stamp, as the controller does. Same scheduling as the demo: the
+   pinger at the simulator's SCHED_FIFO priority, the ponger at the controller's (when
+   permitted).
 2. **the demo**: ``demo`` (4 processes: simulator, controller, trajectory, recorder, plus the
    demo's monitor) for ``--seconds`` of reference, its loop figures read from the simulator's
    ``final counts`` (metrics.json), i.e. measured at the plant.
@@ -25,12 +26,15 @@ repeat, the medians and the spread (min..max), and the ratio of the demo's laten
 bare p99 of the same repeat.
 
 ``--load N`` starts N CPU-burning processes (``while True: pass``) at normal priority for the
-whole benchmark, as a user's busy machine would.
+whole benchmark, as a user's busy machine would. The demo keeps every CPU awake with a
+SCHED_IDLE spinner (``cli/idle_spin.py``) in realtime, so the bare pair gets the same; with
+``--no-idle-spin`` neither does.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import os
@@ -42,6 +46,8 @@ import sys
 import tempfile
 import time
 from typing import Any
+
+from robust_adaptive_control.cli.idle_spin import IdleSpinners
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -193,14 +199,16 @@ def bare(seconds: float, busy_wait: float, priority: int, domain: int) -> dict[s
         return json.loads(out.read_text())
 
 
-def demo(seconds: float, domain: int, scenario: str) -> dict[str, Any]:
+def demo(seconds: float, domain: int, scenario: str, no_idle_spin: bool = False
+         ) -> dict[str, Any]:
     """One demo run (full configuration); returns its simulator loop figures and verdict."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / 'run'
         proc = subprocess.run(
             [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--scenario', scenario,
              '--duration', str(seconds), '--no-figures', '--output', str(out),
-             '--domain-id', str(domain)], env=environment(domain), capture_output=True,
+             '--domain-id', str(domain), *(['--no-idle-spin'] if no_idle_spin else [])],
+            env=environment(domain), capture_output=True,
             text=True, timeout=seconds + 120.0)
         metrics = json.loads((out / 'metrics.json').read_text())[scenario]
         verdict = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ''
@@ -233,7 +241,9 @@ def main() -> int:
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--load', type=int, default=0, help='CPU burners at normal priority')
     parser.add_argument('--scenario', default='arm_cartesian')
-    parser.add_argument('--busy-wait', type=float, default=0.0003)
+    parser.add_argument('--busy-wait', type=float, default=0.0)
+    parser.add_argument('--no-idle-spin', action='store_true',
+                        help='no SCHED_IDLE spinners, for the bare pair and the demo')
     parser.add_argument('--role', choices=('ponger', 'pinger'), help=argparse.SUPPRESS)
     parser.add_argument('--priority', type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument('--out', help=argparse.SUPPRESS)
@@ -250,8 +260,10 @@ def main() -> int:
     rows = []
     try:
         for r in range(args.repeats):
-            b = bare(args.seconds, args.busy_wait, priority, base + 2 * r)
-            d = demo(args.seconds, base + 2 * r + 1, args.scenario)
+            # The bare pair gets what the demo gives its loop: a SCHED_IDLE spinner per CPU.
+            with IdleSpinners() if not args.no_idle_spin else contextlib.nullcontext():
+                b = bare(args.seconds, args.busy_wait, priority, base + 2 * r)
+            d = demo(args.seconds, base + 2 * r + 1, args.scenario, args.no_idle_spin)
             rows.append((b, d))
             f = d['figures']
             print(f'repeat {r + 1}: bare missed {share(b):.3f} %, late {late(b):.2f} %, p50/p99 '

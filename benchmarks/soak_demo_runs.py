@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+import shutil
 import statistics
 import subprocess
 import sys
@@ -65,6 +66,8 @@ def main() -> int:
     parser.add_argument('--runs', type=int, default=20)
     parser.add_argument('--scenarios', nargs='+', default=['arm_cartesian', 'joint_mrac'])
     parser.add_argument('--load', type=int, default=0, help='CPU burners at normal priority')
+    parser.add_argument('--keep-failed', type=Path, default=Path('runs/soak_failed'),
+                        help='folder the run folders of runs that did not pass are copied to')
     args = parser.parse_args()
     burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
                for _ in range(args.load)]
@@ -76,6 +79,10 @@ def main() -> int:
                 for i in range(args.runs):
                     r = run_demo(scenario, base + i % 60, Path(tmp), i)
                     results[scenario].append(r)
+                    if r['rc'] != 0 and (Path(tmp) / f'{scenario}_{i}').is_dir():
+                        kept = args.keep_failed / f'load{args.load}_{scenario}_{i}_{os.getpid()}'
+                        shutil.copytree(Path(tmp) / f'{scenario}_{i}', kept, dirs_exist_ok=True)
+                        r['verdict'] += f' (kept in {kept})'
                     c = r['counts']
                     print(f'{scenario} {i + 1:2d}: rc {r["rc"]}, bands {r["bands_passed"]}/'
                           f'{r["bands"]}, unanswered {share(c, "loop_missed"):.2f} %, late '

@@ -48,6 +48,7 @@ from collections.abc import Callable
 from collections.abc import Iterator
 from collections.abc import Mapping
 from contextlib import contextmanager
+from contextlib import nullcontext
 from dataclasses import dataclass
 from dataclasses import field
 from dataclasses import replace
@@ -91,6 +92,7 @@ from robust_adaptive_control.analysis.stall import stall_metrics
 from robust_adaptive_control.analysis.stall import UNITS as STALL_UNITS
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.analyze import format_table
+from robust_adaptive_control.cli.idle_spin import IdleSpinners
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DemoScenario
@@ -227,6 +229,8 @@ class DemoOptions:
     :param clock_period: simulation time between two ``/clock`` messages (s).
     :param thresholds: the realtime health thresholds of the verdict.
     :param stall: the controller stall to inject (``--stall-controller``), None for none.
+    :param idle_spin: realtime: keep every CPU awake with a SCHED_IDLE spinner
+        (:mod:`.idle_spin`) while the run lasts.
     """
 
     scenario: DemoScenario
@@ -240,6 +244,7 @@ class DemoOptions:
     clock_period: float = CLOCK_PERIOD
     thresholds: Thresholds = Thresholds()
     stall: StallPlan | None = None
+    idle_spin: bool = True
 
     @property
     def mode(self) -> str:
@@ -322,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--output', type=Path, metavar='DIR',
                         help='run folder to create (default: runs/<YYYYmmdd-HHMMSS>)')
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
+    parser.add_argument('--no-idle-spin', action='store_true',
+                        help='realtime: let idle CPUs halt (by default a SCHED_IDLE spinner per '
+                             'CPU keeps them awake: an idle virtual CPU wakes late)')
     parser.add_argument('--realtime-priority', type=int, metavar='N',
                         help=f'SCHED_FIFO priority of the realtime simulator loop, 0 for the '
                              f'normal scheduler (default: {REALTIME_PRIORITY} where this user '
@@ -405,7 +413,8 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
     return DemoOptions(scenario=scenario, duration=duration,
                        lockstep=args.lockstep, composed=args.composed, output=output,
                        figures=not args.no_figures, realtime=realtime, domain_id=domain,
-                       clock_period=args.clock_period, thresholds=thresholds, stall=stall)
+                       clock_period=args.clock_period, thresholds=thresholds, stall=stall,
+                       idle_spin=not args.no_idle_spin)
 
 
 # ---------------------------------------------------------------- parameters as arguments
@@ -1502,7 +1511,7 @@ def setup_description(options: DemoOptions,
              'cpus': os.cpu_count()}
     if options.mode == 'realtime':
         controller = options.parameters()['controller']
-        setup.update(realtime_priority=options.realtime.priority,
+        setup.update(idle_spin=options.idle_spin, realtime_priority=options.realtime.priority,
                      busy_wait=options.realtime.busy_wait,
                      controller_realtime_priority=controller.get('realtime_priority', 0),
                      controller_cpu_affinity=controller.get('cpu_affinity', ''))
@@ -1796,7 +1805,9 @@ def run_demo(options: DemoOptions) -> int:
     where = 'in this process' if options.composed else 'as separate processes'
     print(f'{PROG}: {options.scenario.name}, {options.mode}, nodes {where} on ROS domain '
           f'{options.domain_id}; writing {options.output}', file=sys.stderr)
-    with StopFlag() as stop:
+    awake = (IdleSpinners() if options.idle_spin and options.mode == 'realtime'
+             else nullcontext())
+    with StopFlag() as stop, awake:
         if options.composed:
             result = ComposedRun(options, stop).run()
         else:

@@ -500,12 +500,12 @@ class ControllerNode(Node):
         order = None if names == self._joint_names else self._order(names)
         n = self._n
         if order is False or len(q) != n or len(qd) != n:
-            self._reject(key, self._shape_problem(names, q, qd))
+            self._reject(self._shape_problem(names, q, qd))
             return
         if order is not None:
             q, qd = tuple(q[i] for i in order), tuple(qd[i] for i in order)
         if not isfinite(sum(q) + sum(qd)):
-            self._reject(key, self._value_problem(q, qd))
+            self._reject(self._value_problem(q, qd))
             return
         t = sec + nanosec * 1e-9
         verdict = self._timing.observe(t, now)
@@ -803,11 +803,14 @@ class ControllerNode(Node):
                     return f'{field}[{i}] ({self._joint_names[i]}) is {value}'
         return 'a value is not finite'
 
-    def _reject(self, key: tuple[int, int], problem: str) -> None:
+    def _reject(self, problem: str) -> None:
         self._counters.rejected += 1
         self._log('rejected', f'joint_states rejected, zero effort: {problem}', error=True)
         self._publish_zero()
-        self._answered, self._pending = key, None
+        # The stamp is not taken as answered: a foreign publisher's malformed state may carry
+        # the stamp of the simulator's waiting state, whose own (valid) re-publication must
+        # still be answered. The zero answers no state (a lockstep simulator ignores it).
+        self._pending = None
 
     def _publish_zero(self) -> None:
         self._command_pub.publish(self._zero)

@@ -20,11 +20,16 @@ import signal
 import subprocess
 import sys
 
+SPINS_PER_CHECK = 200_000  # loop turns between two checks that the parent still lives (~5 ms)
+
 
 def main(argv: list[str] | None = None) -> int:
     """Pin this process to ``--cpu``, put it under SCHED_IDLE and spin until a signal."""
     parser = argparse.ArgumentParser(prog='idle_spin', description=__doc__.splitlines()[1])
     parser.add_argument('--cpu', type=int, required=True, help='CPU to keep awake')
+    parser.add_argument('--parent', type=int, default=None,
+                        help='end when this process is no longer the parent (default: the '
+                             'parent at start)')
     args = parser.parse_args(argv)
     try:
         os.sched_setaffinity(0, {args.cpu})
@@ -33,11 +38,15 @@ def main(argv: list[str] | None = None) -> int:
                      f'{sorted(os.sched_getaffinity(0))})')
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    parent = os.getppid() if args.parent is None else args.parent
     try:
-        while True:
-            pass
+        # Ends by itself when its parent is gone (a demo killed with SIGKILL cannot kill it).
+        while os.getppid() == parent:
+            for _ in range(SPINS_PER_CHECK):
+                pass
     except KeyboardInterrupt:
-        return 0
+        pass
+    return 0
 
 
 if __name__ == '__main__':
@@ -59,8 +68,8 @@ class IdleSpinners:
         for cpu in self.cpus:
             self.procs.append(subprocess.Popen(
                 [sys.executable, '-m', 'robust_adaptive_control.cli.idle_spin', '--cpu',
-                 str(cpu)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL))
+                 str(cpu), '--parent', str(os.getpid())], stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -4,7 +4,7 @@ Per-step compute time of the control laws and headless closed-loop speed of both
 Run: ``.venv/bin/python benchmarks/bench_control.py [--steps N] [--repeats R]``. The laws are
 fed the states of a recorded default run (realistic branches), one ``step`` call timed at a time
 with ``time.perf_counter_ns``; garbage collection is disabled while timing, as in the nodes
-(ENVIRONMENT.md: full collections pause about 12 ms). Not collected by pytest.
+(full collections pause about 12 ms on this kind of machine). Not collected by pytest.
 """
 
 from __future__ import annotations

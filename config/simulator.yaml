@@ -1,5 +1,5 @@
 # Parameters of the simulator node (robust_adaptive_control.nodes.simulator_node), with their
-# defaults (CONTROL_SPEC.md section 4). docs/simulator.md has the full table.
+# defaults (docs/reproduction.md). docs/simulator.md has the full table.
 # Read-only keys are fixed when the node starts; the others can be set at run time
 # (initial state and disturbance take effect at the next ~/reset, command_timeout and
 # busy_wait at once).
@@ -12,7 +12,7 @@
     # Simulation rate (Hz), 1.0 .. 10000.0; dt = 1 / rate. Read-only.
     rate: 1000.0
 
-    # --- arm (model: arm), CONTROL_SPEC 4.1; read-only except the initial state ---
+    # --- arm (model: arm), Shin & Lee; read-only except the initial state ---
     # Link lengths l_i (m), > 0; their number is the number of joints.
     arm.link_lengths: [0.5, 0.5, 0.5]
     # Joint i to centre of mass of link i, along the link (m), in [0, l_i].
@@ -27,12 +27,12 @@
     arm.friction: [0.0, 0.0, 0.0]
     # JointState names, one per joint.
     arm.joint_names: [joint1, joint2, joint3]
-    # Initial joint angles (rad): CONTROL_SPEC 1.6, IK of p0 = (0.25, -0.05) m, q3 = pi/2.
+    # Initial joint angles (rad): the paper run's start, IK of p0 = (0.25, -0.05) m, q3 = pi/2.
     arm.initial_positions: [-2.580140987918031, 2.105483561205754, 1.5707963267948966]
     # Initial joint rates (rad/s).
     arm.initial_velocities: [0.0, 0.0, 0.0]
 
-    # --- joint (model: joint), CONTROL_SPEC 2.1 and 4.2; read-only except the initial state ---
+    # --- joint (model: joint), Liu et al.; read-only except the initial state ---
     # Elastic coefficient per unit inertia (1/s^2), >= 0.
     joint.alpha0: 0.5
     # Viscous coefficient per unit inertia (1/s), >= 0.
@@ -50,7 +50,7 @@
     # Initial rate (rad/s).
     joint.initial_velocity: 0.0
 
-    # --- disturbance, CONTROL_SPEC 3 (piecewise constant, new sample every 0.01 s) ---
+    # --- disturbance of the paper runs (piecewise constant, new sample every 0.01 s) ---
     # Add the random joint disturbance.
     disturbance.enabled: false
     # Bound per joint (N m), 0.0 .. 1000.0 (spec: 0.1 for the arm, 0.2 for the joint).

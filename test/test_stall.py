@@ -278,7 +278,6 @@ def _state(pid: int) -> str:
     return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
 
 
-@pytest.mark.skipif(not Path('/proc/self/stat').is_file(), reason='needs /proc')
 def test_a_stopped_controller_is_not_a_dead_one_and_gets_sigcont_at_the_end(tmp_path):
     options = parse(tmp_path, '--stall-controller', '0.5:60')
     run = demo.ProcessRun(options, demo.StopFlag(), demo.Progress(1.0, sys.stderr))

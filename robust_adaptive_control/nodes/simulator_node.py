@@ -91,14 +91,14 @@ STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'pa
 
 
 def parameter_table() -> list[ParamSpec]:
-    """Return the simulator's parameter table (defaults: CONTROL_SPEC.md section 4)."""
+    """Return the simulator's parameter table (defaults: docs/reproduction.md)."""
     arm = default_arm()
     n = arm.n
     return [
         ParamSpec('model', 'arm',
-                  'plant model: arm (planar arm with passive joints, CONTROL_SPEC 1 and 4.1) or '
-                  'joint (single space-manipulator joint with friction, CONTROL_SPEC 2.1 and '
-                  '4.2)', read_only=True, constraints='one of: arm, joint'),
+                  'plant model: arm (planar arm with passive joints, Shin & Lee) or '
+                  'joint (single space-manipulator joint with friction, '
+                  'Liu et al.)', read_only=True, constraints='one of: arm, joint'),
         ParamSpec('arm.link_lengths', list(arm.lengths),
                   'link lengths l_i (m), each > 0; their number is the number of joints n',
                   read_only=True),
@@ -119,8 +119,8 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(n)],
                   'JointState names, one per joint, unique', read_only=True),
         ParamSpec('arm.initial_positions', list(DEFAULT_ARM_Q0),
-                  'initial joint angles q(0) (rad), one per joint; default: CONTROL_SPEC 1.6 '
-                  '(applied at start and at each ~/reset)'),
+                  'initial joint angles q(0) (rad), one per joint; default: the start of the '
+                  'paper run, docs/reproduction.md (applied at start and at each ~/reset)'),
         ParamSpec('arm.initial_velocities', [0.0] * n,
                   "initial joint rates q'(0) (rad/s), one per joint (applied at start and at "
                   'each ~/reset)'),
@@ -145,7 +145,7 @@ def parameter_table() -> list[ParamSpec]:
                   'one step per received command (deterministic)', read_only=True,
                   constraints='one of: realtime, lockstep'),
         ParamSpec('disturbance.enabled', False,
-                  'add the piecewise-constant random joint disturbance of CONTROL_SPEC 3 '
+                  'add the piecewise-constant random joint disturbance of the paper runs '
                   '(applied at start and at each ~/reset)'),
         ParamSpec('disturbance.d_max', 0.1,
                   'disturbance bound per joint (N m); the spec uses 0.1 for the arm, 0.2 for '

@@ -16,6 +16,7 @@ import json
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
@@ -444,13 +445,18 @@ def test_stall_run_completes_and_is_judged_on_its_aims(stall_run):
 @pytest.mark.slow
 def test_stall_run_stalls_once_brakes_and_recovers(stall_run):
     record = stall_run.record
-    controller = demo.parse_summary(
-        (stall_run.output / 'logs' / 'controller.log').read_text(errors='replace'))
-    assert controller['stalls'] == 1, controller
-    assert 'resumed after a gap of' in (stall_run.output / 'logs' / 'controller.log').read_text()
+    text = (stall_run.output / 'logs' / 'controller.log').read_text(errors='replace')
+    controller = demo.parse_summary(text)
+    # One resume for the injected 2 s stop. A loaded machine may add short natural gaps of at
+    # least late.stall_gap (50 ms): each is a resume of its own, logged and counted, and none
+    # comes near the injected one.
+    gaps = [float(g) for g in re.findall(r'resumed after a gap of ([0-9.]+) s', text)]
+    assert controller['stalls'] == len(gaps) >= 1, (controller, gaps)
+    assert len([g for g in gaps if g >= 1.5]) == 1, gaps
+    assert all(g < 1.0 for g in gaps if g < 1.5), gaps
     assert record['simulator_counts']['brake_steps'] > 0  # it braked while the controller slept
     figures = record['stall']
-    assert figures['found'] and figures['controller_stalls'] == 1
+    assert figures['found'] and figures['controller_stalls'] == len(gaps)
     # The controller was stopped for 2 s of wall time; the realtime simulator steps at most at
     # wall-clock speed, and at least 1.5 s of it in any case (it falls behind only by its
     # overruns).

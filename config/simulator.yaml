@@ -27,9 +27,14 @@
     arm.friction: [0.0, 0.0, 0.0]
     # JointState names, one per joint.
     arm.joint_names: [joint1, joint2, joint3]
-    # Initial joint angles (rad): the paper run's start, IK of p0 = (0.25, -0.05) m, q3 = pi/2.
+    # Actuator effort limits (N m), > 0: commands are clamped to +-limit (counted, warned).
+    arm.effort_limits: [50.0, 50.0, 50.0]
+    # Joint-rate limits (rad/s), > 0: a faster joint is a runaway: the plant stops (fault).
+    arm.velocity_limits: [50.0, 50.0, 50.0]
+    # Initial joint angles (rad), within +-2 pi: the paper run's start, IK of
+    # p0 = (0.25, -0.05) m, q3 = pi/2.
     arm.initial_positions: [-2.580140987918031, 2.105483561205754, 1.5707963267948966]
-    # Initial joint rates (rad/s).
+    # Initial joint rates (rad/s), within arm.velocity_limits.
     arm.initial_velocities: [0.0, 0.0, 0.0]
 
     # --- joint (model: joint), Liu et al.; read-only except the initial state ---
@@ -45,9 +50,13 @@
     joint.f_c: 0.5
     # JointState name of the joint.
     joint.joint_name: joint1
-    # Initial angle (rad).
+    # Actuator effort limit (N m), > 0: commands are clamped to +-limit.
+    joint.effort_limit: 10.0
+    # Joint-rate limit (rad/s), > 0: beyond it the state is a runaway (fault).
+    joint.velocity_limit: 50.0
+    # Initial angle (rad), within +-2 pi.
     joint.initial_position: 0.0
-    # Initial rate (rad/s).
+    # Initial rate (rad/s), within joint.velocity_limit.
     joint.initial_velocity: 0.0
 
     # --- disturbance of the paper runs (piecewise constant, new sample every 0.01 s) ---

@@ -16,9 +16,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from dataclasses import field
-import os
 from pathlib import Path
 from typing import Any
+
+from robust_adaptive_control.recording.names import stamped_path
 
 PACKAGE = 'robust_adaptive_control'
 NODES = ('recorder', 'trajectory', 'controller', 'simulator')
@@ -279,8 +280,10 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
     # Nodes started together discover each other within Fast DDS's 3 s announcement period:
     # the recorder may see the controller's topics that late, so the simulator waits longer.
     overrides['simulator']['subscriber_settle_time'] = LAUNCH_SETTLE_TIME
+    # A fixed default name would make every second launch in a folder fail (the recorder
+    # never overwrites a bag): time-stamped, like rosbag2's own default.
     overrides['recorder']['output'] = (LaunchConfiguration('bag').perform(context)
-                                       or os.path.join('runs', f'{scenario}_bag'))
+                                       or str(stamped_path(f'{scenario}_')))
     nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
                         parameters=[str(config_file(name)), overrides[name]],
                         **_nice_prefix(name, mode))
@@ -352,9 +355,9 @@ def scenario_launch_description(scenario: str) -> Any:
     Build the LaunchDescription of one scenario: recorder, trajectory, controller, simulator.
 
     Launch arguments: ``mode`` (realtime | lockstep), ``record`` (true | false), ``bag``
-    (output folder, must not exist; default ``runs/<scenario>_bag``), ``duration`` (s of
-    reference; 0 = the scenario's), ``realtime_priority`` (SCHED_FIFO priority of the
-    simulator, 0 = normal scheduler; the controller gets one less, see
+    (output folder, must not exist; default ``runs/<scenario>_<YYYY_MM_DD-HH_MM_SS>``),
+    ``duration`` (s of reference; 0 = the scenario's), ``realtime_priority`` (SCHED_FIFO
+    priority of the simulator, 0 = normal scheduler; the controller gets one less, see
     :attr:`RealtimeSettings.controller_priority`). In realtime the recorder and the trajectory
     node run under ``nice -n 10`` (:func:`niceness`). The trajectory node's exit (the end of the
     reference) stops the simulator and the controller with SIGINT; once both have exited the
@@ -379,7 +382,7 @@ def scenario_launch_description(scenario: str) -> Any:
                               description='record every topic of the run to an MCAP bag'),
         DeclareLaunchArgument('bag', default_value='',
                               description=f'output bag folder (must not exist yet); empty: '
-                                          f'runs/{scenario}_bag'),
+                                          f'runs/{scenario}_<YYYY_MM_DD-HH_MM_SS>'),
         DeclareLaunchArgument('duration', default_value='0.0',
                               description=f'seconds of reference; 0: {spec.duration:g} s'),
         DeclareLaunchArgument('realtime_priority', default_value='0',

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from collections.abc import Collection
 from collections.abc import Mapping
 from collections.abc import Sequence
+import math
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -56,7 +57,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
                   drop_states: Collection[int] = (), drop_commands: Collection[int] = (),
                   drop_controller_states: Collection[int] = (),
                   republish: Collection[int] = (),
-                  extra: Mapping[str, tuple[str, Sequence[tuple[int, Any]]]] | None = None):
+                  extra: Mapping[str, tuple[str, Sequence[tuple[int, Any]]]] | None = None,
+                  foreign_states: Mapping[int, tuple[int, float]] | None = None):
     """
     Write a headless run as the simulator, controller and trajectory nodes would publish it.
 
@@ -71,6 +73,9 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
     :param republish: steps whose state the lockstep simulator sent twice (0.1 ms apart).
     :param extra: more topics (name relative to ``namespace``) -> (type, [(step k, message or
         its bytes)]), each message logged just after the state of step k.
+    :param foreign_states: step k -> (stamp ns, value): one more ``joint_states`` message,
+        logged just after the state of step k, with every position, velocity and effort equal
+        to value (another publisher on the topic).
     :return: the bag folder.
     """
     sc = log.scenario
@@ -111,6 +116,12 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
             fill_joint_state(state_msg, k * dt_ns, log.q[k], log.qd[k], effort)
             if k not in drop_states:
                 writer.write(topic['joint_states'], serialize_message(state_msg), now + 1)
+            if foreign_states and k in foreign_states:
+                stamp, value = foreign_states[k]
+                foreign = joint_state_message(names)
+                fill_joint_state(foreign, stamp, [value] * len(names), [value] * len(names),
+                                 [value] * len(names))
+                writer.write(topic['joint_states'], serialize_message(foreign), now + 4)
             if k in republish:
                 writer.write(topic['joint_states'], serialize_message(state_msg),
                              now + 100_000)
@@ -660,3 +671,49 @@ def test_exact_pairing_skips_saturated_and_ambiguous_values():
     raw.commands.rows = [(1.0, 2.0), (4.0, 4.0), (0.0, 0.0), (9.0, 9.0)]
     # (4, 4): the saturated step's clip of (5, 5) - unknown; (0, 0) at two stamps - ambiguous.
     assert bag_log.exact_command_stamps(raw).tolist() == [10, -1, -1, -1]
+
+
+def test_foreign_and_non_finite_states_are_left_out_and_counted(short_arm_run, tmp_path):
+    # A third publisher on joint_states mid-run: 200 NaN states between the simulator's, then
+    # 20 finite ones stamped 1000 s (the simulator's run lasts 0.5 s).
+    run = short_arm_run
+    clean = bag_log.bag_metrics(bag_log.read_bag_log(write_run_bag(tmp_path / 'clean', run)))
+    foreign = {k: (k * MS + MS // 2, math.nan) for k in range(100, 300)}
+    foreign.update({k: (1000 * NS + k * MS, 0.5) for k in range(300, 320)})
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'foreign', run, foreign_states=foreign))
+    got = bag_log.bag_metrics(log)
+    assert got['states_dropped'] == {'non_finite': 200, 'inconsistent': 20}
+    assert clean['states_dropped'] == {'non_finite': 0, 'inconsistent': 0}
+    assert got['duration'] == clean['duration'] == pytest.approx(0.499)
+    assert any('200 joint_states message(s) with non-finite values' in w for w in log.warnings)
+    assert any('20 joint_states message(s) out of order or stamped apart' in w
+               for w in log.warnings)
+    for key, value in clean.items():
+        if key != 'states_dropped':
+            assert got[key] == value, key
+
+
+def test_an_injected_state_from_the_past_is_out_of_order(short_arm_run, tmp_path):
+    foreign = dict.fromkeys(range(200, 203), (5 * MS, 0.1))  # stamped at step 5, logged later
+    log = bag_log.read_bag_log(write_run_bag(tmp_path / 'past', short_arm_run,
+                                             foreign_states=foreign))
+    assert log.states_dropped == {'non_finite': 0, 'inconsistent': 3}
+    assert log.q[5] == pytest.approx(short_arm_run.q[5])
+
+
+def test_the_last_valid_estimate_is_reported_when_the_log_ends_without_one(short_arm_run,
+                                                                          tmp_path):
+    run = short_arm_run
+    bag = write_run_bag(tmp_path / 'killed', run, drop_controller_states=range(400, 501))
+    got = bag_log.bag_metrics(bag_log.read_bag_log(bag))
+    names = [f'theta_hat_{i}' for i in range(5)]
+    assert got['theta_hat_final'] == pytest.approx([run.signals[n][399] for n in names])
+
+
+def test_longest_non_decreasing_and_consistent_states():
+    assert bag_log.longest_non_decreasing([]) == []
+    assert bag_log.longest_non_decreasing([1, 2, 2, 0, 3]) == [0, 1, 2, 4]
+    stamps = np.array([0, 1, 2, 10**12, 10**12 + 1, 3, 4, 5], dtype=np.int64) * MS
+    logs = np.arange(stamps.size, dtype=np.int64) * MS
+    assert bag_log.consistent_states(stamps, logs).tolist() == [
+        True, True, True, False, False, True, True, True]

@@ -312,6 +312,8 @@ def test_law_level_validation():
     with pytest.raises(ValueError, match='posture needs 2 relative angles'):
         CartesianLaw(NOMINAL, {'posture': (1.0,)})
     with pytest.raises(ValueError, match='forward-Euler'):
+        CartesianLaw(NOMINAL, {'gamma': (500.0,) * 5, 'sigma': 3.0})
+    with pytest.raises(ValueError, match=r'dt \* gamma must be below 1'):
         CartesianLaw(NOMINAL, {'gamma': (2.0e4,) * 5})
     with pytest.raises(ValueError, match='3-link fast path'):
         CartesianLaw(pa.PlanarArmParams((0.5, 0.5), (0.25, 0.25), (1.0, 1.0), (0.02, 0.02),

@@ -315,12 +315,17 @@ def test_bad_parameter_values_are_refused_with_their_reason(rig):
         ({'mrac__gamma': [1.5, 0.0, 1.5]}, 'gamma[1] must be positive'),
         ({'law': 'mrac'}, 'read-only'),
         ({'cartesian__sigma': 1}, 'Wrong parameter type'),
+        # Unstable at dt = 1 ms (control.stability): refused with the bound.
+        ({'cartesian__lambda': [1e300, 1e300]}, 'too high for the control period dt = 0.001 s'),
+        ({'cartesian__k': [10.0, 2000.0]}, 'K + Lambda on axis y'),
+        ({'cartesian__gamma': [2.0, 2.0, 2.0, 2.0, 5000.0]}, 'Gamma[4] = 5000 is too high'),
     ]
     for values, reason in cases:
         (result,) = r.set_parameters(**values)
         assert not result.successful, values
         assert reason in result.reason, (values, result.reason)
     assert r.controller.law.gains.k == (10.0, 10.0)
+    assert r.controller.law.gains.lam == (10.0, 10.0)
     assert list(r.controller.get_parameter('cartesian.k').value) == [10.0, 10.0]
     # A check that needs the law (dt) as well as the gains: dt * gamma * sigma = 4.
     (result,) = r.set_parameters(cartesian__sigma=2000.0)

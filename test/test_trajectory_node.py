@@ -298,11 +298,28 @@ def test_rejected_change_keeps_the_old_reference(make_node, probe, smap):
 
 
 def test_invalid_change_is_refused_with_the_core_sentence(make_node, probe):
-    make_node(TrajectoryNode, parameter_overrides=[SIM])
+    node = make_node(TrajectoryNode, parameter_overrides=[SIM])
     result = probe.set(Parameter('circle.radius', value=0.0))
     assert not result.successful
     assert 'radius must be positive' in result.reason
     assert not probe.set(Parameter('horizon', value=2.0)).successful  # read-only
+    # Faster than the arm can follow (planning.limits): refused with the shortest period.
+    result = probe.set(Parameter('circle.period', value=0.05))
+    assert not result.successful
+    assert 'faster than the arm can follow' in result.reason
+    assert 'use a period of at least 2.36 s' in result.reason
+    assert node.get_parameter('circle.period').value == 5.0  # the node keeps its circle
+    result = probe.set(Parameter('circle.max_speed', value=0.1))  # now the default is too fast
+    assert not result.successful and 'peak tip speed 0.471 m/s' in result.reason
+
+
+def test_a_too_fast_reference_fails_at_start_up(make_node):
+    with pytest.raises(ValueError, match='faster than the arm can follow'):
+        make_node(TrajectoryNode, parameter_overrides=[SIM, Parameter('circle.period',
+                                                                      value=1e-9)])
+    with pytest.raises(ValueError, match='faster than the joint can follow'):
+        make_node(TrajectoryNode, parameter_overrides=[
+            SIM, Parameter('mode', value='sine'), Parameter('sine.omega', value=100.0)])
 
 
 def test_accepted_change_is_blended(make_node, probe, executor, spin):
@@ -371,7 +388,8 @@ def test_start_time_off_the_grid_aligns_samples_to_the_motion_start(make_node, p
 def test_exit_when_done_after_the_settle_time(make_node, probe):
     node = make_node(TrajectoryNode, parameter_overrides=[
         SIM, Parameter('start_time', value=0.0), Parameter('circle.period', value=1.0),
-        Parameter('settle_time', value=0.5), Parameter('exit_when_done', value=True)])
+        Parameter('circle.radius', value=0.05), Parameter('settle_time', value=0.5),
+        Parameter('exit_when_done', value=True)])
     probe.advance(1.45)
     assert not node.done
     probe.advance(1.5)

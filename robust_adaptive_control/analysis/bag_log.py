@@ -35,6 +35,7 @@ schema-driven decoding at one message per control step).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Callable
 from collections.abc import Iterable
 from collections.abc import Mapping
@@ -649,6 +650,8 @@ class BagLog:
         (:data:`~.failure_events.EVENT_KEYS`: ``failure_time``, ``failed_joint`` (0-based),
         ``switch_time``, ``detection_source``, ...), empty when the bag shows none.
     :param warnings: sentences about recorded values that could not be read (ignored).
+    :param states_dropped: joint_states messages left out: ``non_finite``, ``inconsistent``
+        (out of order, or stamped apart from the run's stream).
     """
 
     path: Path
@@ -682,6 +685,7 @@ class BagLog:
     nominal_source: str
     events: dict[str, Any] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    states_dropped: dict[str, int] = field(default_factory=dict)
 
     def error(self) -> Array:
         """Tracking error per step: (N, 2) ``(e_x, e_y)`` (arm, m) or (N,) ``e`` (joint, rad)."""
@@ -722,17 +726,91 @@ class BagLog:
         return np.vstack([self.effort[1:], self.effort[-1:]])
 
 
-def _states(raw: _Collected, path: Path) -> tuple[IntArray, IntArray, IntArray, Array]:
-    """All state stamps and log times, and the step rows (first message per stamp)."""
+# A stamp jump of more than this (ns of simulation time) that is also more than JUMP_SPEED
+# times the log time it took is not the simulator stepping: the states after it belong to
+# another stream (a foreign publisher, an injected or replayed state).
+JUMP_NS = 1_000_000_000
+JUMP_SPEED = 100.0
+
+
+def longest_non_decreasing(values: Sequence[int]) -> list[int]:
+    """Return the indices of a longest non-decreasing subsequence of ``values`` (in order)."""
+    tails: list[int] = []  # tails[L] = index ending the best subsequence of length L + 1
+    tail_values: list[int] = []
+    before = [-1] * len(values)
+    for i, v in enumerate(values):
+        at = bisect_right(tail_values, v)
+        before[i] = tails[at - 1] if at > 0 else -1
+        if at == len(tails):
+            tails.append(i)
+            tail_values.append(v)
+        else:
+            tails[at] = i
+            tail_values[at] = v
+    out: list[int] = []
+    i = tails[-1] if tails else -1
+    while i >= 0:
+        out.append(i)
+        i = before[i]
+    return out[::-1]
+
+
+def consistent_states(stamps: IntArray, logs: IntArray) -> NDArray[np.bool_]:
+    """
+    Mask of the states that form the run: one stream whose stamps grow with log time.
+
+    In log order, the longest non-decreasing run of stamps is kept (a state stamped in the
+    past is out of order); it is cut where the stamp jumps by more than :data:`JUMP_NS` at
+    more than :data:`JUMP_SPEED` times wall speed, and the longest piece is the run.
+    """
+    order = np.argsort(logs, kind='stable')
+    kept = order[longest_non_decreasing(stamps[order].tolist())]
+    if kept.size > 1:
+        jump = np.diff(stamps[kept])
+        took = np.diff(logs[kept])
+        cuts = np.flatnonzero((jump > JUMP_NS) & (jump > JUMP_SPEED * np.maximum(took, 1)))
+        if cuts.size:
+            bounds = np.concatenate([[0], cuts + 1, [kept.size]])
+            longest = int(np.argmax(np.diff(bounds)))
+            kept = kept[bounds[longest]:bounds[longest + 1]]
+    mask = np.zeros(stamps.size, dtype=bool)
+    mask[kept] = True
+    return mask
+
+
+def _states(raw: _Collected, path: Path) -> tuple[IntArray, IntArray, IntArray, Array,
+                                                  dict[str, int], list[str]]:
+    """
+    Return the valid states: stamps, log times, step rows, values, and what was left out.
+
+    Left out: non-finite states, and states outside the consistent stream
+    (:func:`consistent_states`); as counts and sentences. Rows are the first message per stamp.
+    """
     stamps = np.asarray(raw.states.stamp_ns, dtype=np.int64)
     logs = np.asarray(raw.states.log_ns, dtype=np.int64)
     if stamps.size == 0:
         raise BagError(f'bag {path} has no joint_states messages')
+    every = np.asarray(raw.states.rows, dtype=float)
+    finite = np.isfinite(every).all(axis=tuple(range(1, every.ndim)))
+    valid = finite.copy()
+    if finite.any():
+        valid[np.flatnonzero(finite)] = consistent_states(stamps[finite], logs[finite])
+    dropped = {'non_finite': int((~finite).sum()), 'inconsistent': int((finite & ~valid).sum())}
+    notes = []
+    if dropped['non_finite']:
+        notes.append(f'{dropped["non_finite"]} joint_states message(s) with non-finite values '
+                     'left out of the metrics')
+    if dropped['inconsistent']:
+        notes.append(f'{dropped["inconsistent"]} joint_states message(s) out of order or '
+                     'stamped apart from the run (another publisher?) left out; the duration '
+                     'and metrics come from the consistent part')
+    if not valid.any():
+        raise BagError(f'bag {path} has no joint_states message with finite values')
+    stamps, logs, every = stamps[valid], logs[valid], every[valid]
     order = np.lexsort((logs, stamps))
     _, first = np.unique(stamps[order], return_index=True)
     rows = order[first]
-    values = np.asarray([raw.states.rows[i] for i in rows], dtype=float)
-    return stamps, logs, rows, values
+    return stamps, logs, rows, every[rows], dropped, notes
 
 
 def _signals(raw: _Collected, row_stamps: IntArray) -> tuple[dict[str, Array], Array]:
@@ -938,7 +1016,7 @@ def read_bag_log(bag: str | os.PathLike, *, model: str | None = None,
 def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str | None],
            counts: Mapping[str, int], end_ns: int, arm_source: str | None,
            nominal_pattern: str, mrac_gains: MracGains) -> BagLog:
-    stamps, logs, rows, values = _states(raw, path)
+    stamps, logs, rows, values, dropped, notes = _states(raw, path)
     row_stamps = stamps[rows]
     t = row_stamps / NS
     q, qd, effort = values[:, 0], values[:, 1], values[:, 2]
@@ -966,7 +1044,7 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         passive=layout.passive, loop=loop, arm=real, nominal=nominal,
         arm_source='' if real is None else (arm_source or REAL_SOURCE),
         nominal_source='' if real is None else f'nominal pattern {nominal_pattern!r}',
-        events=events, warnings=warnings)
+        events=events, warnings=(*notes, *warnings), states_dropped=dropped)
 
 
 def _loop(raw: _Collected, stamps: IntArray, logs: IntArray, roles: Mapping[str, str | None],
@@ -1062,6 +1140,7 @@ def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, 
     out.update(log.loop.as_dict())
     out['control_steps'] = log.loop.control_steps
     out['duration'] = float(log.t[-1] - log.t[0]) if log.t.size else 0.0
+    out['states_dropped'] = dict(log.states_dropped)
     if log.events and log.model == 'arm':
         out['actuator_failure'] = failure_section(view, log.events, DEFAULT_AFTER['arm'][0])
     return _json_value(out)

@@ -80,9 +80,13 @@ def _max_or_none(values: ArrayLike | None) -> float | None:
 
 
 def _final(rows: ArrayLike | None) -> list[float] | None:
+    """Return the last row whose values are all finite (a killed run's log ends without)."""
     if rows is None:
         return None
-    return [float(v) for v in np.asarray(rows, dtype=float)[-1]]
+    values = np.asarray(rows, dtype=float)
+    whole = np.flatnonzero(np.isfinite(values).all(axis=1)) if values.ndim == 2 else []
+    row = values[whole[-1]] if len(whole) else values[-1]
+    return [float(v) for v in row]
 
 
 def arm_metrics_from_arrays(t: ArrayLike, error: ArrayLike, torque: ArrayLike,

@@ -29,9 +29,9 @@ is judged on the stall aims (:data:`STALL_MAX_TORQUE`, :data:`STALL_MAX_RATE`,
 bands and the realtime health.
 
 Exit status: 0 the run completed and the verdict is PASS; 1 a node died, the run stalled or the
-bag could not be analysed; 2 bad options (argparse); 3 the run completed but a band or a
-realtime health check failed (or a health figure was not measured); 130 interrupted (Ctrl-C,
-SIGTERM).
+bag could not be analysed; 2 bad options (argparse), or a run folder that cannot be created; 3
+the run completed but a band or a realtime health check failed (or a health figure was not
+measured); 130 interrupted (Ctrl-C, SIGTERM).
 
 Priorities (realtime): the loop is simulator <-> controller. Where SCHED_FIFO is permitted the
 simulator loop runs at :data:`..launch_common.REALTIME_PRIORITY` and the controller one below
@@ -111,6 +111,7 @@ from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
 from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
 from robust_adaptive_control.recording.bag_reader import message_counts
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.recording.names import stamped_path
 from robust_adaptive_control.recording.recover import recover_bag
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
@@ -131,7 +132,7 @@ PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a te
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.
 INTERRUPT_GRACE = 2.0
 LOG_TAIL_LINES = 12
-EXIT_OK, EXIT_FAILED, EXIT_BAD_RUN, EXIT_INTERRUPTED = 0, 1, 3, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_BAD_RUN, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 # Realtime health of the loop, at the plant (the simulator's final counts); docs/demo.md says why.
 MAX_MISSED_PCT = 0.5  # % of loop_steps whose command answered an older state, or none
 MAX_LATENCY_P99_MS = 2.0  # ms from a state's publication to the command answering it, p99
@@ -296,12 +297,7 @@ def unique_domain_id() -> int:
 
 def default_output(root: Path = Path('runs')) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>``, with ``-2``, ``-3`` ... when that folder exists."""
-    base = root / time.strftime('%Y%m%d-%H%M%S')
-    candidate, n = base, 1
-    while candidate.exists():
-        n += 1
-        candidate = base.with_name(f'{base.name}-{n}')
-    return candidate
+    return stamped_path('', root, '%Y%m%d-%H%M%S')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1801,7 +1797,12 @@ def run_demo(options: DemoOptions) -> int:
     """
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(options.domain_id)
-    options.logs.mkdir(parents=True)
+    try:
+        options.logs.mkdir(parents=True)
+    except OSError as err:
+        print(f'{PROG}: error: cannot create the run folder {options.output}: '
+              f'{err.strerror or err}', file=sys.stderr)
+        return EXIT_USAGE
     where = 'in this process' if options.composed else 'as separate processes'
     print(f'{PROG}: {options.scenario.name}, {options.mode}, nodes {where} on ROS domain '
           f'{options.domain_id}; writing {options.output}', file=sys.stderr)

@@ -24,7 +24,6 @@ import argparse
 from collections.abc import Callable
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime
 import fnmatch
 import json
 import multiprocessing
@@ -46,6 +45,7 @@ from robust_adaptive_control.cli import singularity_map
 from robust_adaptive_control.planning.singularity import check_circle
 from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.recording.names import stamped_path
 from robust_adaptive_control.scenarios import get_scenario
 from robust_adaptive_control.scenarios import MISMATCH_PATTERNS
 from robust_adaptive_control.scenarios import run_scenario
@@ -275,7 +275,7 @@ def cpu_seconds() -> float:
 
 
 def _default_output() -> Path:
-    return Path('runs') / f'reproduce_{datetime.now().strftime("%Y%m%d_%H%M%S")}'
+    return stamped_path('reproduce_', fmt='%Y%m%d_%H%M%S')
 
 
 def _map_for(runs: dict[str, Run], no_figures: bool) -> SingularityMap | None:

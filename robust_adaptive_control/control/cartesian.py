@@ -45,6 +45,8 @@ from robust_adaptive_control.control.base import Reference
 from robust_adaptive_control.control.base import StepResult
 from robust_adaptive_control.control.base import updated
 from robust_adaptive_control.control.base import vector
+from robust_adaptive_control.control.stability import check_adaptation_gains
+from robust_adaptive_control.control.stability import check_error_gains
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
@@ -227,7 +229,15 @@ class ArmLawBase:
         self._kl = tuple(lm + k for lm, k in zip(new.lam, new.k, strict=True))
 
     def _check_gains(self, gains: Any) -> None:
-        """Check what needs the law (dt, split) as well as the gains; nothing by default."""
+        """
+        Check what needs the law (dt, split) as well as the gains.
+
+        Every arm law shapes e'' = -(K + Lambda) e' - K Lambda e per axis: the sampled loop at
+        dt must be stable (:mod:`.stability`).
+        """
+        for i, (lam, k) in enumerate(zip(gains.lam, gains.k, strict=True)):
+            axis = 'xyz'[i] if i < 3 else str(i)
+            check_error_gains(f'K + Lambda on axis {axis}', lam + k, lam * k, self.dt)
 
 
 class FastArmTerms:
@@ -358,6 +368,8 @@ class _CartesianBase(ArmLawBase):
         self._theta = list(self._initial.theta_hat)
 
     def _check_gains(self, gains: CartesianGains) -> None:
+        super()._check_gains(gains)
+        check_adaptation_gains('Gamma', gains.gamma, self.dt)
         for i, g in enumerate(gains.gamma):
             if self.dt * g * gains.sigma >= 1.0:
                 raise ValueError(

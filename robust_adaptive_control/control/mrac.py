@@ -31,6 +31,8 @@ from robust_adaptive_control.control.base import StepResult
 from robust_adaptive_control.control.base import updated
 from robust_adaptive_control.control.base import vector
 from robust_adaptive_control.control.reference_model import ReferenceModel
+from robust_adaptive_control.control.stability import check_adaptation_gains
+from robust_adaptive_control.control.stability import check_error_gains
 from scipy.linalg import solve_continuous_lyapunov
 
 SIGNAL_NAMES = ('e', 'ed', 'ehat', 'thm', 'thm_d', 'r', 'v', 'k0', 'k1', 'k2', 'u_raw',
@@ -175,6 +177,9 @@ class MracLaw:
     def set_gains(self, gains: MracGains | Mapping[str, Any]) -> None:
         """Use new gains from the next step on (P is solved again); k and the model state stay."""
         new = updated(self._gains, gains)
+        # The joint is made to follow the reference model: its error loop is the model's.
+        check_error_gains('a1 (with a0)', new.a1, new.a0, self.dt)
+        check_adaptation_gains('gamma', new.gamma, self.dt)
         self._p = lyapunov_matrix(new.a0, new.a1, new.q)
         self._p12, self._p22 = float(self._p[0, 1]), float(self._p[1, 1])
         self.model.set_coefficients(new.a0, new.a1, new.b)

@@ -26,6 +26,7 @@ from robust_adaptive_control.control.cartesian import ArmLawBase
 from robust_adaptive_control.control.cartesian import check_arm_fields
 from robust_adaptive_control.control.cartesian import FastArmTerms
 from robust_adaptive_control.control.reference_model import ReferenceModel
+from robust_adaptive_control.control.stability import check_error_gains
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 
 JOINT_SIGNAL_NAMES = ('e', 'ed', 'thm', 'thm_d', 'r', 'u_raw', 'saturated')
@@ -181,6 +182,7 @@ class PdJointLaw:
     def set_gains(self, gains: PdJointGains | Mapping[str, Any]) -> None:
         """Use new gains from the next step on; the reference-model state is kept."""
         new = updated(self._gains, gains)
+        check_error_gains('a1 (with a0)', new.a1, new.a0, self.dt)  # the reference model
         self.model.set_coefficients(new.a0, new.a1, new.b)
         self._limit = None if new.torque_limit is None else (new.torque_limit,)
         self._gains = new

@@ -198,6 +198,35 @@ def _request_stop(signum: int, frame: Any) -> None:
     _STOP.set()
 
 
+def one_line(err: BaseException) -> str:
+    """Return the message of ``err`` on one line (rcl errors carry a multi-line backtrace)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    text = lines[0] if lines else type(err).__name__
+    # rcl appends ', at ./src/rcl/arguments.c:...' to its messages: not for users.
+    return text.split(', at /')[0].split(', at ./')[0]
+
+
+def unknown_overrides(node: Node) -> list[str]:
+    """
+    Names given to ``node`` (params file, ``-p``) that it never declared: typos, mostly.
+
+    rclpy keeps the overrides in ``Node._parameter_overrides`` (no public accessor in Jazzy);
+    a name the node did not declare is otherwise silently ignored.
+    """
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    return sorted(name for name in overrides
+                  if not node.has_parameter(name) and not name.startswith('qos_overrides.'))
+
+
+def warn_unknown_overrides(node: Node) -> None:
+    """Log one warning naming every override ``node`` does not have (see above)."""
+    unknown = unknown_overrides(node)
+    if unknown:
+        node.get_logger().warning(
+            f'unknown parameter(s) ignored: {", ".join(unknown)} (not parameters of '
+            f'{node.get_name()}; `ros2 param list` shows the ones it has)')
+
+
 def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
          executor_factory: Callable[[], Executor] = SingleThreadedExecutor,
          spin: Callable[[NodeT, Executor], None] = spin_forever,
@@ -221,18 +250,27 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         while the interpreter exits (``ros2 launch`` forwards the terminal's Ctrl-C, which the
         process group already got) still only sets the flag instead of ending the process with
         a ``KeyboardInterrupt``.
-    :return: exit status: 0, or 1 when the node refused its parameters at start-up.
+    :return: exit status: 0, 1 when the node refused its parameters at start-up, 2 when the
+        command line (a ``--params-file`` that is missing or not YAML, a malformed
+        ``--ros-args``) could not be read. Either is one FATAL line with the reason, never a
+        traceback.
     """
     _STOP.clear()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
+        get_logger('main').fatal(f'could not start: the command line could not be read: '
+                                 f'{one_line(err)}')
+        return 2
     previous = {sig: signal.signal(sig, _request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         try:
             node = node_factory()
-        except (ValueError, ParameterException) as err:
-            get_logger('main').fatal(f'could not start: {err}')
+        except (ValueError, TypeError, ParameterException) as err:
+            get_logger('main').fatal(f'could not start: {one_line(err)}')
             return 1
+        warn_unknown_overrides(node)
         executor = executor_factory()
         executor.add_node(node)
         spin(node, executor)

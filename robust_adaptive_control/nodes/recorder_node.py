@@ -37,6 +37,7 @@ from robust_adaptive_control.recording.bag_writer import BackgroundBagWriter
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.bag_writer import DEFAULT_CHUNK_SIZE
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.recording.names import stamped_path
 
 # Relative names resolve in the recorder's namespace, as the publishing nodes' names do.
 DEFAULT_TOPICS = [
@@ -129,8 +130,8 @@ def common_type_hash(publishers: Sequence[TopicEndpointInfo]) -> str:
 
 
 def default_output() -> str:
-    """Return ``runs/bag_<YYYY_MM_DD-HH_MM_SS>`` for the current local time."""
-    return time.strftime('runs/bag_%Y_%m_%d-%H_%M_%S')
+    """Return ``runs/bag_<YYYY_MM_DD-HH_MM_SS>`` for the local time, ``-2`` ... if taken."""
+    return str(stamped_path('bag_'))
 
 
 class RecorderNode(Node):
@@ -296,9 +297,15 @@ def main(args: list[str] | None = None) -> int:
     Run the recorder until SIGINT or SIGTERM, then finish the bag.
 
     :param args: command line arguments for rclpy (``--ros-args ...``); default sys.argv.
-    :return: 0 on a clean stop, 1 if the bag could not be created or a write failed.
+    :return: 0 on a clean stop, 1 if the bag could not be created or a write failed, 2 when
+        the command line (``--params-file``, ``--ros-args``) could not be read.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
+        print(f'recorder: error: the command line could not be read: {params.one_line(err)}',
+              file=sys.stderr)
+        return 2
     stop = _StopFlag()
     code = 0
     try:
@@ -307,6 +314,7 @@ def main(args: list[str] | None = None) -> int:
         print(f'recorder: error: {err}', file=sys.stderr)
         code = 1
     else:
+        params.warn_unknown_overrides(node)
         try:
             _record(node, stop)
         finally:

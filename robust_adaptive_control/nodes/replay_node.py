@@ -191,9 +191,15 @@ def main(args: list[str] | None = None) -> int:
     Play the bag given by the ``bag`` parameter, then exit (unless ``loop``).
 
     :param args: command line arguments for rclpy (``--ros-args -p bag:=...``); default sys.argv.
-    :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 on a bad bag.
+    :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 on a bad bag,
+        2 when the command line (``--params-file``, ``--ros-args``) could not be read.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
+        print(f'replay: error: the command line could not be read: {params.one_line(err)}',
+              file=sys.stderr)
+        return 2
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
@@ -203,6 +209,7 @@ def main(args: list[str] | None = None) -> int:
         print(f'replay: error: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return 1
+    params.warn_unknown_overrides(node)
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     spinner = threading.Thread(target=_spin, args=(executor, stop), daemon=True)

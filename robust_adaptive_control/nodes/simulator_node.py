@@ -40,6 +40,8 @@ from rclpy.node import Node
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
+from robust_adaptive_control.dynamics.guard import PlantGuard
+from robust_adaptive_control.dynamics.guard import PlantLimits
 from robust_adaptive_control.dynamics.planar_arm import default_arm
 from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
@@ -72,6 +74,13 @@ ANSWER_RING = 1024  # published states whose publish time is kept for the latenc
 # planning.kinematics.initial_configuration(default_arm(), (0.25, -0.05)); tested.
 DEFAULT_ARM_Q0 = (-2.580140987918031, 2.105483561205754, 1.5707963267948966)
 
+# Physical limits of the simulated actuators and joints (parameters arm.effort_limits, ...):
+# the controller's default torque limits (config/controller.yaml), so that nothing it sends
+# by default is clamped; a joint faster than the rate limit is a runaway (the circle needs
+# under 2 rad/s).
+DEFAULT_EFFORT_LIMIT = {'arm': 50.0, 'joint': 10.0}
+DEFAULT_VELOCITY_LIMIT = 50.0
+
 STATUS_PERIOD = 1.0  # s of wall time between ~/status messages
 START_CHECK_PERIOD = 0.02  # s of wall time between two checks of wait_for_subscribers
 WAIT_REPORT_PERIOD = 5.0  # s of wall time between two 'still waiting' lines
@@ -87,7 +96,8 @@ STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'pa
                'republished', 'period_error_p50_us', 'period_error_p99_us',
                'period_error_max_us', 'scheduler', 'loop_steps', 'loop_on_time', 'loop_late',
                'loop_missed', 'loop_latency_p50_us', 'loop_latency_p99_us',
-               'loop_latency_max_us', 'brake_steps', 'commands_ignored')
+               'loop_latency_max_us', 'brake_steps', 'commands_ignored', 'commands_clamped',
+               'fault')
 
 
 def parameter_table() -> list[ParamSpec]:
@@ -118,12 +128,21 @@ def parameter_table() -> list[ParamSpec]:
                   'viscous friction per joint (N m s/rad), each >= 0', read_only=True),
         ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(n)],
                   'JointState names, one per joint, unique', read_only=True),
+        ParamSpec('arm.effort_limits', [DEFAULT_EFFORT_LIMIT['arm']] * n,
+                  'actuator effort limit per joint (N m), each > 0: commands are clamped to '
+                  "+-limit (saturation, counted as commands_clamped); a passive joint's value "
+                  'is not used', read_only=True),
+        ParamSpec('arm.velocity_limits', [DEFAULT_VELOCITY_LIMIT] * n,
+                  'joint-rate limit per joint (rad/s), each > 0: a faster joint is a runaway, '
+                  'which stops the plant (fault, until ~/reset); initial rates must be within',
+                  read_only=True),
         ParamSpec('arm.initial_positions', list(DEFAULT_ARM_Q0),
-                  'initial joint angles q(0) (rad), one per joint; default: the start of the '
-                  'paper run, docs/reproduction.md (applied at start and at each ~/reset)'),
+                  'initial joint angles q(0) (rad), one per joint, each within +-2 pi; '
+                  'default: the start of the paper run, docs/reproduction.md (applied at start '
+                  'and at each ~/reset)'),
         ParamSpec('arm.initial_velocities', [0.0] * n,
-                  "initial joint rates q'(0) (rad/s), one per joint (applied at start and at "
-                  'each ~/reset)'),
+                  "initial joint rates q'(0) (rad/s), one per joint, within arm.velocity_limits "
+                  '(applied at start and at each ~/reset)'),
         ParamSpec('joint.alpha0', 0.5, 'elastic coefficient per unit inertia (1/s^2), >= 0',
                   read_only=True),
         ParamSpec('joint.alpha1', 0.7, 'viscous coefficient per unit inertia (1/s), >= 0',
@@ -134,10 +153,18 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('joint.f_c', 0.5, 'Coulomb friction f_c (N m), >= 0', read_only=True),
         ParamSpec('joint.joint_name', 'joint1', 'JointState name of the joint',
                   read_only=True),
+        ParamSpec('joint.effort_limit', DEFAULT_EFFORT_LIMIT['joint'],
+                  'actuator effort limit (N m), > 0: commands are clamped to +-limit',
+                  read_only=True, range=(1e-6, 1e6)),
+        ParamSpec('joint.velocity_limit', DEFAULT_VELOCITY_LIMIT,
+                  'joint-rate limit (rad/s), > 0: beyond it the state is a runaway (fault)',
+                  read_only=True, range=(1e-6, 1e6)),
         ParamSpec('joint.initial_position', 0.0,
-                  'initial joint angle (rad) (applied at start and at each ~/reset)'),
+                  'initial joint angle (rad), within +-2 pi (applied at start and at each '
+                  '~/reset)'),
         ParamSpec('joint.initial_velocity', 0.0,
-                  'initial joint rate (rad/s) (applied at start and at each ~/reset)'),
+                  'initial joint rate (rad/s), within joint.velocity_limit (applied at start '
+                  'and at each ~/reset)'),
         ParamSpec('rate', 1000.0, 'simulation rate (Hz); the step is dt = 1 / rate',
                   read_only=True, range=(1.0, 10000.0)),
         ParamSpec('mode', 'realtime',
@@ -285,6 +312,7 @@ class SimulatorConfig:
     stop_time: float = 0.0
     brake_gain: float = 2.0
     cpus: tuple[int, ...] = ()
+    limits: PlantLimits | None = None
 
     @classmethod
     def from_parameters(cls, values: Mapping[str, Any]) -> SimulatorConfig:
@@ -298,10 +326,15 @@ class SimulatorConfig:
         rate = float(values['rate'])
         if not math.isfinite(rate) or rate <= 0.0:
             raise ValueError(f'rate must be a positive number of steps per second (got {rate})')
+        _check_finite_initial(values)
         if model == 'arm':
             physics, names, q0, qd0 = _arm_parts(values)
+            limits = PlantLimits.of(physics.n, values['arm.effort_limits'],
+                                    values['arm.velocity_limits'], 'arm.')
         else:
             physics, names, q0, qd0 = _joint_parts(values)
+            limits = PlantLimits.of(1, values['joint.effort_limit'],
+                                    values['joint.velocity_limit'], 'joint.')
         config = cls(
             model=model, physics=physics, joint_names=names, rate=rate,
             mode=_choice(values, 'mode', MODES), initial_positions=q0, initial_velocities=qd0,
@@ -322,8 +355,9 @@ class SimulatorConfig:
             timeout_policy=_choice(values, 'timeout_policy', TIMEOUT_POLICIES),
             stop_time=float(values['stop_time']),
             brake_gain=float(values['timeout_brake_gain']),
-            cpus=scheduling.parse_cpus(values['cpu_affinity']))
-        config.make_plant()
+            cpus=scheduling.parse_cpus(values['cpu_affinity']), limits=limits)
+        config.make_plant()  # checks the shapes first
+        limits.check_initial(q0, qd0, names)
         return config
 
     @property
@@ -372,6 +406,17 @@ def _arm_parts(values: Mapping[str, Any]) -> tuple[PlanarArmParams, tuple[str, .
         friction=values['arm.friction'])
     return (physics, _names(values['arm.joint_names'], n, 'arm.joint_names'),
             tuple(values['arm.initial_positions']), tuple(values['arm.initial_velocities']))
+
+
+def _check_finite_initial(values: Mapping[str, Any]) -> None:
+    """Refuse a non-finite initial value of either model (the other model's rows too)."""
+    for name in ('arm.initial_positions', 'arm.initial_velocities', 'joint.initial_position',
+                 'joint.initial_velocity'):
+        items = values[name]
+        for i, v in enumerate(items if isinstance(items, (list, tuple)) else (items,)):
+            if not math.isfinite(float(v)):
+                where = f'{name}[{i}]' if isinstance(items, (list, tuple)) else name
+                raise ValueError(f'{where} must be a finite number (got {v})')
 
 
 def _failure_joint(values: Mapping[str, Any], physics: PlanarArmParams | SpaceJointParams,
@@ -527,6 +572,8 @@ class SimulatorNode(Node):
         self._dt = config.dt
         self._ns_per_step = conversions.NS_PER_S / config.rate
         self._plant = config.make_plant()
+        self._guard = PlantGuard(config.limits, self._plant.actuated, config.joint_names)
+        self._clamped_reported = 0
         self._tip = tip_function(config.physics) if config.publish_end_effector else None
         self._actuated_names = tuple(config.joint_names[i] for i in self._plant.actuated)
         self._zero_command = (0.0,) * len(self._actuated_names)
@@ -736,6 +783,10 @@ class SimulatorNode(Node):
                     f'{self.parameters.config.command_timeout:g} s; applying '
                     f'{"the damping brake" if self._policy == "brake" else "zero effort"} until '
                     f'the next one', throttle_duration_sec=THROTTLE)
+        return self._safe_command()
+
+    def _safe_command(self) -> tuple[float, ...]:
+        """Return the ``timeout_policy`` action: the damping brake, or zeros."""
         if self._policy == 'brake':
             qd = self._plant.velocities
             gain = self._brake_gain
@@ -743,10 +794,30 @@ class SimulatorNode(Node):
         return self._zero_command
 
     def _advance(self, command: Sequence[float]) -> None:
-        self._plant.step(command)
+        guard = self._guard
+        if guard.fault is not None:
+            command = self._safe_command()  # faulted: no command reaches the plant
+        problem = guard.step(self._plant, command)
+        if problem is not None:
+            self._on_fault(problem)
+        elif guard.clamped != self._clamped_reported:
+            self._clamped_reported = guard.clamped
+            limits = [guard.limits.effort[j] for j in self._plant.actuated]
+            self.get_logger().warning(
+                f'effort_commands beyond the effort limits {limits} N m '
+                f'({", ".join(self._actuated_names)}) were clamped to them; {guard.clamped} '
+                f'such command(s) so far',
+                throttle_duration_sec=THROTTLE)
         if self._failure_step is not None and self._plant.k >= self._failure_step:
             self._scheduled_failure()
         self._publish_state()
+
+    def _on_fault(self, problem: str) -> None:
+        what = 'the damping brake' if self._policy == 'brake' else 'zero effort'
+        self.get_logger().error(
+            f'plant fault at t = {self._plant.t:.3f} s (step {self._plant.k}): {problem}; the '
+            f'plant is stopped: {what} on every working joint, commands ignored, until ~/reset')
+        self.publish_status()
 
     # ---- actuator failures ------------------------------------------------------------------
 
@@ -896,7 +967,9 @@ class SimulatorNode(Node):
         Keys: ``steps`` (k), ``joint_states``, ``/clock`` and ``end_effector`` (messages
         published, re-publications included), ``republished``, ``commands_accepted``,
         ``commands_rejected``, ``overruns``, ``period_error_p50_us``, ``period_error_p99_us``,
-        ``period_error_max_us``, ``commands_ignored`` (valid commands not applied: answers to no
+        ``period_error_max_us``, ``commands_clamped`` (commands saturated at the effort limits),
+        ``faults`` (1 while the plant is stopped by a fault), ``commands_ignored`` (valid
+        commands not applied: answers to no
         state or to an old one), and the realtime loop at the plant (:class:`LoopCounts`):
         ``loop_steps``, ``loop_on_time``, ``loop_late``, ``loop_missed``,
         ``loop_latency_p50_us``, ``loop_latency_p99_us``, ``loop_latency_max_us``,
@@ -909,7 +982,8 @@ class SimulatorNode(Node):
                   'period_error_p50_us': round(errors.percentile(50.0) * 1e6),
                   'period_error_p99_us': round(errors.percentile(99.0) * 1e6),
                   'period_error_max_us': round(errors.max * 1e6),
-                  'commands_ignored': self.ignored, **self.loop.figures()}
+                  'commands_ignored': self.ignored, 'commands_clamped': self._guard.clamped,
+                  'faults': int(self._guard.fault is not None), **self.loop.figures()}
         return ' '.join(f'{key}={value}' for key, value in values.items())
 
     def _run_realtime(self, executor: Executor, done: Callable[[], bool]) -> None:
@@ -1027,6 +1101,7 @@ class SimulatorNode(Node):
             self._start_timer.cancel()  # a reset before the start starts the run
         self._ready = True
         self._plant = self.parameters.config.make_plant()
+        self._guard.clear()
         self._failure_times.clear()
         self._failure_step = self.parameters.config.failure_step
         self._command = None
@@ -1060,6 +1135,8 @@ class SimulatorNode(Node):
             self.get_logger().info(f'{", ".join(later)} will apply at the next ~/reset')
 
     def _command_state(self) -> str:
+        if self._guard.fault is not None:
+            return 'fault'
         if not self._ready:
             return 'waiting_for_subscribers'
         if self._lockstep:
@@ -1101,14 +1178,19 @@ class SimulatorNode(Node):
             'period_error_p99_us': f'{self.period_errors.percentile(99.0) * 1e6:.0f}',
             'period_error_max_us': f'{self.period_errors.max * 1e6:.0f}',
             'scheduler': self._scheduler, 'commands_ignored': str(self.ignored),
+            'commands_clamped': str(self._guard.clamped), 'fault': self._guard.fault or '',
             **{key: str(value) for key, value in self.loop.figures().items()},
         }
         self._listened = self._state_pub.get_subscription_count() > 0
         msg = self._status_msg
-        msg.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
+        fault = self._guard.fault
+        msg.level = (DiagnosticStatus.ERROR if fault is not None
+                     else DiagnosticStatus.WARN if warn else DiagnosticStatus.OK)
         msg.message = f'{config.mode} {config.model}, t = {plant.t:.3f} s, command {state}'
         if failed:
             msg.message += f'; failed actuators: {", ".join(failed)}'
+        if fault is not None:
+            msg.message += f'; fault: {fault} (stopped until ~/reset)'
         for item in msg.values:
             item.value = values[item.key]
         self._status_pub.publish(msg)

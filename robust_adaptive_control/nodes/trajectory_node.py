@@ -53,6 +53,7 @@ from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
+from robust_adaptive_control.planning import limits as motion_limits
 from robust_adaptive_control.planning.circle import circle_path_samples
 from robust_adaptive_control.planning.circle import CircleParams
 from robust_adaptive_control.planning.failure_replan import Decision
@@ -98,6 +99,8 @@ THROTTLE = 10.0  # s between two log lines about the same malformed message of o
 _NOMINAL = nominal_arm('default')
 _DEFAULT_CIRCLE = CircleParams()
 _DEFAULT_SINE = SineParams()
+_CIRCLE_LIMITS = motion_limits.CIRCLE_LIMITS
+_SINE_LIMITS = motion_limits.SINE_LIMITS
 
 TABLE = (
     ParamSpec('mode', 'circle', "reference kind: 'circle' (tip circle, joint_names x, y; m) or "
@@ -113,6 +116,11 @@ TABLE = (
               'circle, measured at the centre (rad)', range=(-2.0 * math.pi, 2.0 * math.pi)),
     ParamSpec('circle.laps', _DEFAULT_CIRCLE.laps, 'number of laps (-), >= 1',
               range=(1, 1000)),
+    ParamSpec('circle.max_speed', _CIRCLE_LIMITS.speed, 'largest peak tip speed a circle may '
+              'ask for (m/s), > 0: a faster circle (short period, large radius) is refused '
+              'with the shortest period that fits', range=(1e-6, 100.0)),
+    ParamSpec('circle.max_acceleration', _CIRCLE_LIMITS.acceleration, 'largest peak tip '
+              'acceleration a circle may ask for (m/s^2), > 0', range=(1e-6, 1e4)),
     ParamSpec('start_delay', 1.0, 'delay from the node start to the motion start when '
               'start_time is negative (s), >= 0', read_only=True, range=(0.0, 3600.0)),
     ParamSpec('start_time', -1.0, 'motion start on the node clock (s; sim time under '
@@ -121,6 +129,10 @@ TABLE = (
               'r = A sin(omega t) (rad)', range=(-100.0, 100.0)),
     ParamSpec('sine.omega', _DEFAULT_SINE.omega, 'sine mode: angular frequency omega (rad/s), '
               '> 0', range=(0.0, 1000.0)),
+    ParamSpec('sine.max_rate', _SINE_LIMITS.speed, 'sine mode: largest peak rate |A| omega of '
+              'the command (rad/s), > 0', range=(1e-6, 1e4)),
+    ParamSpec('sine.max_acceleration', _SINE_LIMITS.acceleration, 'sine mode: largest peak '
+              'acceleration |A| omega^2 of the command (rad/s^2), > 0', range=(1e-6, 1e6)),
     ParamSpec('eps_d', 0.01, 'singularity threshold on |det(D_a D_a^T)| of the planner (SI '
               'units of D_a D_a^T), >= 0', read_only=True, range=(0.0, 1e6)),
     ParamSpec('arm.link_lengths', list(_NOMINAL.lengths), "planner's arm: link lengths l_i "
@@ -254,12 +266,18 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
         raise ValueError(f"failure_blend_time must be positive (got {p['failure_blend_time']} s)")
     if not (math.isfinite(p['failure_margin']) and p['failure_margin'] >= 0.0):
         raise ValueError(f"failure_margin must be zero or positive (got {p['failure_margin']} m)")
+    circle = CircleParams(center=p['circle.center'], radius=p['circle.radius'],
+                          period=p['circle.period'], phase=p['circle.phase'],
+                          laps=p['circle.laps'])
+    sine = SineParams(amplitude=p['sine.amplitude'], omega=p['sine.omega'])
+    if p['mode'] == 'circle':
+        motion_limits.check_circle(circle, motion_limits.MotionLimits(
+            p['circle.max_speed'], p['circle.max_acceleration']))
+    else:
+        motion_limits.check_sine(sine, motion_limits.MotionLimits(
+            p['sine.max_rate'], p['sine.max_acceleration']))
     return TrajectoryConfig(
-        mode=p['mode'],
-        circle=CircleParams(center=p['circle.center'], radius=p['circle.radius'],
-                            period=p['circle.period'], phase=p['circle.phase'],
-                            laps=p['circle.laps']),
-        sine=SineParams(amplitude=p['sine.amplitude'], omega=p['sine.omega']), arm=arm,
+        mode=p['mode'], circle=circle, sine=sine, arm=arm,
         eps_d=p['eps_d'], start_time=p['start_time'], start_delay=p['start_delay'],
         sample_period=p['sample_period'], horizon=p['horizon'], publish_period=publish_period,
         blend_time=p['blend_time'], frame_id=p['frame_id'],

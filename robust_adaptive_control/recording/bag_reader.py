@@ -107,7 +107,11 @@ def find_mcap(bag: str | os.PathLike) -> Path:
             raise BagError(f'bag {path} lists {len(files)} storage files; only single-file bags '
                            'can be read')
         # rosbag2 and rosbags resolve the name inside the folder whatever path it was given.
-        return path / Path(str(files[0])).name
+        mcap = path / Path(str(files[0])).name
+        if not mcap.is_file():
+            raise BagError(f'bag {path}: {METADATA_FILE} names the storage file {mcap.name}, '
+                           'which is not there')
+        return mcap
     candidates = sorted(path.glob('*.mcap'))
     if len(candidates) != 1:
         raise BagError(f'{path} is not a bag: no {METADATA_FILE} and {len(candidates)} .mcap '
@@ -118,8 +122,10 @@ def find_mcap(bag: str | os.PathLike) -> Path:
 def _load_metadata_file(path: Path) -> dict[str, Any]:
     try:
         document = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except (OSError, yaml.YAMLError) as err:
-        raise BagError(f'cannot read {path}: {err}') from err
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as err:
+        reason = ('it is not UTF-8 text' if isinstance(err, UnicodeDecodeError)
+                  else ' '.join(str(err).split()))
+        raise BagError(f'cannot read {path}: {reason}') from err
     if not isinstance(document, dict) or not isinstance(document.get(METADATA_TOP_KEY), dict):
         raise BagError(f'{path} is not rosbag2 metadata (no {METADATA_TOP_KEY} map)')
     return document[METADATA_TOP_KEY]

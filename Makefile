@@ -20,7 +20,7 @@ VENV_FLAGS :=
 ROS_REQS := -r requirements-ros.txt
 endif
 
-.PHONY: venv test lint demo reproduce bench soak clean
+.PHONY: venv test lint demo reproduce bench soak soak-rss clean
 
 venv: $(STAMP)
 
@@ -51,6 +51,11 @@ bench: $(STAMP)
 # arm_cartesian and joint_mrac (about an hour); ARGS='--load 1' with one CPU burner running.
 soak: $(STAMP)
 	$(PY) benchmarks/soak_demo_runs.py $(ARGS)
+
+# Memory soak, never part of `make test` or `make bench`: 30 min lockstep then 10 min realtime
+# of joint_mrac, the RSS of every node sampled, the estimates' range from the bag (docs/soak.md).
+soak-rss: $(STAMP)
+	$(PY) benchmarks/soak_rss.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache

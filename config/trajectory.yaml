@@ -11,15 +11,15 @@
       period: 5.0                # s per lap, > 0 (rest-to-rest quintic timing)
       phase: 0.0                 # rad, start angle at the centre
       laps: 1                    # -, >= 1 (integer)
-      max_speed: 1.0             # m/s, largest peak tip speed; a faster circle is refused
-      max_acceleration: 10.0     # m/s^2, largest peak tip acceleration
+      max_speed: 0.8             # m/s, largest peak tip speed; a faster circle is refused
+      max_acceleration: 3.5      # m/s^2, largest peak tip acceleration
     start_delay: 1.0             # (ro) s after the node start when start_time < 0
     start_time: -1.0             # (ro) s on the node clock (sim time); < 0: now + start_delay
     sine:
       amplitude: 1.0             # rad, A of r = A sin(omega t)
       omega: 0.15707963267948966 # rad/s, > 0 (0.05 pi, spec 4.2)
-      max_rate: 2.0              # rad/s, largest peak rate |A| omega; a faster sine is refused
-      max_acceleration: 20.0     # rad/s^2, largest peak acceleration |A| omega^2
+      max_rate: 4.0              # rad/s, largest peak rate |A| omega; a faster sine is refused
+      max_acceleration: 16.0     # rad/s^2, largest peak acceleration |A| omega^2
     eps_d: 0.01                  # (ro) SI units of D_a D_a^T, singularity threshold
     arm:                         # (ro) the planner's nominal arm (spec 4.1, pattern 'default')
       link_lengths: [0.5, 0.5, 0.5]                                  # m

@@ -15,6 +15,7 @@ import importlib.util
 import os
 from pathlib import Path
 import py_compile
+import re
 import subprocess
 import sys
 import types
@@ -160,7 +161,10 @@ def test_nodes_use_existing_executables_files_and_parameters(fake_launch, path, 
     assert nodes['trajectory'].kwargs['parameters'][1]['mode'] == scenario.reference
     assert sim['wait_for_subscribers'] == 2
     assert sim['subscriber_settle_time'] == launch_common.LAUNCH_SETTLE_TIME
-    assert nodes['recorder'].kwargs['parameters'][1]['output'] == f'runs/{scenario.name}_bag'
+    # Time-stamped like rosbag2's default: a second launch in the same folder never finds its
+    # bag name taken.
+    output = nodes['recorder'].kwargs['parameters'][1]['output']
+    assert re.fullmatch(rf'runs/{scenario.name}_\d{{4}}_\d\d_\d\d-\d\d_\d\d_\d\d(-\d+)?', output)
 
 
 def test_launch_arguments_reach_the_nodes(fake_launch):

@@ -45,8 +45,8 @@ def test_a_too_fast_circle_is_refused_with_the_shortest_period(period):
 
 def test_a_too_fast_sine_is_refused_with_the_largest_omega():
     assert sine_peaks(SineParams(amplitude=-2.0, omega=3.0)) == (6.0, 18.0)
-    with pytest.raises(ValueError, match=r'peak rate 6 rad/s above the limit 2 rad/s; use '
-                                         r'omega of at most 1 rad/s'):
+    with pytest.raises(ValueError, match=r'peak rate 6 rad/s above the limit 4 rad/s; use '
+                                         r'omega of at most 2 rad/s'):
         check_sine(SineParams(amplitude=-2.0, omega=3.0), SINE_LIMITS)
     with pytest.raises(ValueError, match='peak acceleration'):
         check_sine(SineParams(amplitude=0.01, omega=100.0), SINE_LIMITS)

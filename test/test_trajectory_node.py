@@ -66,6 +66,9 @@ START0 = Parameter('start_time', value=0.0)
 FULL = (False, False, False)
 JOINT3_FAILED = (False, False, True)
 ACTUATED = Parameter('arm.passive_joints', value=list(FULL))
+# The fully actuated arm follows the large circles below (0.82 m/s at the tip); the default
+# circle.max_speed (0.8 m/s) is what the underactuated arm follows.
+FAST = Parameter('circle.max_speed', value=2.0)
 # docs/failover.md: radii 0.005 .. 0.495 m, safe for the fully actuated arm (nonsingular disc
 # 0.500 m) but not once joint 3 fails (0.490 m): the end of the lap leaves the disc.
 OFFSET = CircleParams(center=(0.15, 0.0), radius=0.345)
@@ -307,7 +310,7 @@ def test_invalid_change_is_refused_with_the_core_sentence(make_node, probe):
     result = probe.set(Parameter('circle.period', value=0.05))
     assert not result.successful
     assert 'faster than the arm can follow' in result.reason
-    assert 'use a period of at least 2.36 s' in result.reason
+    assert 'use a period of at least 2.95 s' in result.reason
     assert node.get_parameter('circle.period').value == 5.0  # the node keeps its circle
     result = probe.set(Parameter('circle.max_speed', value=0.1))  # now the default is too fast
     assert not result.successful and 'peak tip speed 0.471 m/s' in result.reason
@@ -388,7 +391,7 @@ def test_start_time_off_the_grid_aligns_samples_to_the_motion_start(make_node, p
 def test_exit_when_done_after_the_settle_time(make_node, probe):
     node = make_node(TrajectoryNode, parameter_overrides=[
         SIM, Parameter('start_time', value=0.0), Parameter('circle.period', value=1.0),
-        Parameter('circle.radius', value=0.05), Parameter('settle_time', value=0.5),
+        Parameter('circle.radius', value=0.02), Parameter('settle_time', value=0.5),
         Parameter('exit_when_done', value=True)])
     probe.advance(1.45)
     assert not node.done
@@ -574,7 +577,7 @@ def test_joint2_failure_brakes_and_the_reference_comes_to_rest(make_node, probe)
 
 def test_unsafe_circle_after_joint3_failure_shrinks(make_node, probe):
     make_node(TrajectoryNode, parameter_overrides=[
-        SIM, START0, ACTUATED, Parameter('circle.center', value=list(OFFSET.center)),
+        SIM, START0, ACTUATED, FAST, Parameter('circle.center', value=list(OFFSET.center)),
         Parameter('circle.radius', value=OFFSET.radius),
         Parameter('failure_policy', value='shrink')])
     probe.advance(2.5)
@@ -656,7 +659,7 @@ def test_controller_reports_join_the_simulator_reports(make_node, probe):
 def test_failure_before_a_start_is_checked_at_the_start(make_node, probe):
     # R = 0.35 m reaches 0.50 m: refused even for the fully actuated arm.
     make_node(TrajectoryNode, parameter_overrides=[
-        SIM, ACTUATED, Parameter('circle.center', value=list(OFFSET.center)),
+        SIM, ACTUATED, FAST, Parameter('circle.center', value=list(OFFSET.center)),
         Parameter('circle.radius', value=0.35)])
     probe.wait_status(streaming='false')
     probe.report('/simulator/status', 'joint3')

@@ -1,7 +1,7 @@
 """
 What a reference may ask of the plant: peak speed and acceleration, refused with the bound.
 
-A circle traversed too fast (``circle.period`` 0.05 s: 25 m/s and 3000 m/s^2 at the tip) is
+A circle traversed too fast (``circle.period`` 0.05 s: 47 m/s and 11 000 m/s^2 at the tip) is
 one no controller follows within its torque limit; the trajectory node refuses it with the
 smallest period that fits, instead of streaming it. The circle's timing is the rest-to-rest
 quintic of :mod:`.circle`: ``phi' = 2 pi laps sigma'(tau) / D`` with ``D = laps T``, whose peak
@@ -42,11 +42,14 @@ class MotionLimits:
             object.__setattr__(self, name, value)
 
 
-# Defaults of the trajectory node (circle.max_speed, ...): about twice the peaks of the paper's
-# circle (0.47 m/s, 1.2 m/s^2) in speed, the acceleration that speed brings on that circle
-# (v^2 / R = 5 m/s^2) with a margin; the sine's are far above the paper's command (0.16 rad/s).
-CIRCLE_LIMITS = MotionLimits(speed=1.0, acceleration=10.0)
-SINE_LIMITS = MotionLimits(speed=2.0, acceleration=20.0)
+# Defaults of the trajectory node (circle.max_speed, ...), measured with the headless default
+# runs (the Cartesian law on the paper's arm and circle, R = 0.2 m, only the period shortened):
+# T = 3.0 s (0.79 m/s, 3.1 m/s^2) is tracked to 1.1 mm with 24 N m at most, T = 2.75 s (0.86 m/s,
+# 3.7 m/s^2) already needs 55 N m, beyond the 50 N m torque limit, and T = 2.36 s (1 m/s) makes
+# the passive link run away. The MRAC follows r = sin(omega t) up to omega = 4 rad/s (4 rad/s,
+# 16 rad/s^2) with 8.3 N m at most, inside its 10 N m limit. docs/trajectory.md has the table.
+CIRCLE_LIMITS = MotionLimits(speed=0.8, acceleration=3.5)
+SINE_LIMITS = MotionLimits(speed=4.0, acceleration=16.0)
 
 
 def _quintic_rates(tau: float) -> tuple[float, float]:

@@ -8,9 +8,12 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 ARGS ?=
 
-# Every DDS process we start stays on this machine, in a domain of its own per invocation.
+# Every DDS process we start stays on this machine. Each run (the tests, the demo, a benchmark)
+# reserves a ROS domain id of its own while it runs (robust_adaptive_control/domain.py).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c "import os,time; print(1 + (os.getpid() * 7919 + time.time_ns() // 1000000) % 100)")
+ifdef ROS_DOMAIN_ID
+export ROS_DOMAIN_ID
+endif
 
 ifeq ($(ROS_DISTRO),jazzy)
 VENV_FLAGS := --system-site-packages

@@ -17,7 +17,7 @@ setup(
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML',
-                      'matplotlib'],
+                      'matplotlib', 'ros-domain-coordinator'],
     zip_safe=True,
     maintainer='robust_adaptive_control developers',
     maintainer_email='maintainers@robust-adaptive-control.invalid',

@@ -3,7 +3,7 @@ Closed-loop speed of the controller node: per-step law cost, and the 1 kHz loop 
 
 Run: ``.venv/bin/python benchmarks/bench_closed_loop.py [--seconds 10] [--laws cartesian mrac]``.
 Not a test: it prints numbers and asserts nothing. DDS stays on localhost, in ``ROS_DOMAIN_ID``
-(175 unless set).
+(one reserved for the run unless set).
 
 1. Per-step compute time of each law, pure core (``benchmarks/bench_control.py``'s table).
 2. The node loop: the real-time simulator (1 kHz, its own process) against the controller node
@@ -39,6 +39,7 @@ import time
 from typing import Any
 
 import numpy as np
+from robust_adaptive_control.domain import reserve_domain_id
 
 DT = 1e-3
 STEP_NS = 1_000_000
@@ -414,7 +415,8 @@ def main() -> None:
     parser.add_argument('--role', choices=['ponger', 'pinger', 'streamer'], help=argparse.SUPPRESS)
     parser.add_argument('--model', default='arm', help=argparse.SUPPRESS)
     args = parser.parse_args()
-    os.environ.setdefault('ROS_DOMAIN_ID', '175')
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        os.environ['ROS_DOMAIN_ID'] = str(reserve_domain_id())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if args.role == 'ponger':
         return role_ponger()

@@ -48,6 +48,7 @@ import time
 from typing import Any
 
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
+from robust_adaptive_control.domain import reserve_domain_id
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -255,15 +256,15 @@ def main() -> int:
         role_pinger(args.priority, args.seconds, args.busy_wait, args.out)
         return 0
     priority = PRIORITY if _fifo_permitted() else 0
-    base = 150 + os.getpid() % 50
+    base = reserve_domain_id()  # one id, held for the whole study (runs are sequential)
     load = burners(args.load)
     rows = []
     try:
         for r in range(args.repeats):
             # The bare pair gets what the demo gives its loop: a SCHED_IDLE spinner per CPU.
             with IdleSpinners() if not args.no_idle_spin else contextlib.nullcontext():
-                b = bare(args.seconds, args.busy_wait, priority, base + 2 * r)
-            d = demo(args.seconds, base + 2 * r + 1, args.scenario, args.no_idle_spin)
+                b = bare(args.seconds, args.busy_wait, priority, base)
+            d = demo(args.seconds, base, args.scenario, args.no_idle_spin)
             rows.append((b, d))
             f = d['figures']
             print(f'repeat {r + 1}: bare missed {share(b):.3f} %, late {late(b):.2f} %, p50/p99 '

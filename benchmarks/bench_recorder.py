@@ -3,7 +3,7 @@ Benchmark of the recorder node at the 1 kHz demo load: messages kept and CPU per
 
 Run: ``.venv/bin/python benchmarks/bench_recorder.py [--seconds 5] [--runs 3]
 [--compression zstd]``. Not a test: it prints numbers and asserts nothing. DDS stays on
-localhost, in ``ROS_DOMAIN_ID`` (155 unless set).
+localhost, in ``ROS_DOMAIN_ID`` (one reserved for the run unless set).
 
 Three processes: the recorder node as it is deployed (``python -m
 robust_adaptive_control.nodes.recorder_node``: EventsExecutor, raw subscriptions), a paced
@@ -29,6 +29,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from robust_adaptive_control.domain import reserve_domain_id
 
 TOPICS = ['joint_states', 'effort_commands', 'controller/state', '/clock']
 RATE_HZ = 1000.0
@@ -143,7 +145,8 @@ def main() -> None:
                         help='keep-last depth of the /clock publisher (the simulator uses 1)')
     parser.add_argument('--publish', type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    os.environ.setdefault('ROS_DOMAIN_ID', '155')
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        os.environ['ROS_DOMAIN_ID'] = str(reserve_domain_id())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if args.publish is not None:
         publish(args.publish, args.depth, args.clock_depth)

@@ -2,8 +2,8 @@
 Benchmark of the simulator: headless integration speed and the real-time node's period jitter.
 
 Run: ``.venv/bin/python benchmarks/bench_simulator.py [--seconds 10] [--runs 5]``. Not a test:
-it prints numbers and asserts nothing. DDS stays on localhost, in ``ROS_DOMAIN_ID`` (165 unless
-set).
+it prints numbers and asserts nothing. DDS stays on localhost, in ``ROS_DOMAIN_ID`` (one
+reserved for the run unless set).
 
 1. Headless speed: simulated seconds per wall second at dt = 1 ms (median of ``--runs`` runs of
    one simulated second each) for :class:`.ArmPlant` (plain-float RK4), :class:`.JointPlant`,
@@ -32,6 +32,7 @@ import sys
 import time
 
 import numpy as np
+from robust_adaptive_control.domain import reserve_domain_id
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics import space_joint
 from robust_adaptive_control.dynamics.integrate import rk4_step
@@ -203,7 +204,8 @@ def main() -> None:
     parser.add_argument('--seconds', type=float, default=10.0, help='real-time run length (s)')
     parser.add_argument('--runs', type=int, default=5, help='headless runs per path')
     args = parser.parse_args()
-    os.environ.setdefault('ROS_DOMAIN_ID', '165')
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        os.environ['ROS_DOMAIN_ID'] = str(reserve_domain_id())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     print(f'Headless integration at dt = 1 ms (simulated s per wall s, median of {args.runs}):')
     for name, speed in headless(args.runs).items():

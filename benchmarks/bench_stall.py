@@ -30,6 +30,8 @@ import sys
 import tempfile
 from typing import Any
 
+from robust_adaptive_control.domain import reserve_domain_id
+
 HERE = Path(__file__).resolve().parent
 SCENARIO = 'arm_cartesian'
 FIGURES = (('stall_start', 's', 3), ('resume', 's', 3), ('stall_steps', '', 0),
@@ -109,12 +111,12 @@ def main() -> int:
     parser.add_argument('--load', type=int, default=0, metavar='K',
                         help='CPU burners at normal priority')
     args = parser.parse_args()
-    base = 150 + os.getpid() % 50
+    base = reserve_domain_id()  # one id, held for the whole study (runs are sequential)
     load = burners(args.load)
     runs = []
     try:
         for r in range(args.repeats):
-            run = stall_run(args.stall, args.duration, base + r)
+            run = stall_run(args.stall, args.duration, base)
             runs.append(run)
             print(row_text(r + 1, run), flush=True)
     finally:

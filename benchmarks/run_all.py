@@ -12,6 +12,8 @@ import subprocess
 import sys
 import time
 
+from robust_adaptive_control.domain import reserve_domain_id
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -27,7 +29,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         scripts = [s for s in scripts if s.stem in wanted]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    # One reserved id for every benchmark (they run one after the other), held until the end.
+    env['ROS_DOMAIN_ID'] = str(reserve_domain_id())
     failed = []
     for script in scripts:
         print(f'\n=== {script.stem} ===', flush=True)

@@ -26,6 +26,8 @@ import sys
 import tempfile
 from typing import Any
 
+from robust_adaptive_control.domain import reserve_domain_id
+
 
 def run_demo(scenario: str, domain: int, root: Path, index: int) -> dict[str, Any]:
     """One default realtime demo run; its exit status, bands, loop figures and verdict line."""
@@ -71,13 +73,13 @@ def main() -> int:
     args = parser.parse_args()
     burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
                for _ in range(args.load)]
-    base = 100 + os.getpid() % 60
+    base = reserve_domain_id()  # one id, held for the whole study (runs are sequential)
     results: dict[str, list[dict[str, Any]]] = {s: [] for s in args.scenarios}
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for scenario in args.scenarios:
                 for i in range(args.runs):
-                    r = run_demo(scenario, base + i % 60, Path(tmp), i)
+                    r = run_demo(scenario, base, Path(tmp), i)
                     results[scenario].append(r)
                     if r['rc'] != 0 and (Path(tmp) / f'{scenario}_{i}').is_dir():
                         kept = args.keep_failed / f'load{args.load}_{scenario}_{i}_{os.getpid()}'

@@ -29,6 +29,8 @@ import tempfile
 import time
 from typing import Any
 
+from robust_adaptive_control.domain import reserve_domain_id
+
 NODES = ('simulator', 'controller', 'trajectory', 'recorder')
 LOCKSTEP_SPEED = 1.2  # simulated seconds per wall second in lockstep over DDS (docs/demo.md)
 ESTIMATES = {'joint': ('k0', 'k1', 'k2'), 'arm': tuple(f'theta_hat_{i}' for i in range(5))}
@@ -138,11 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     root = Path(tempfile.mkdtemp(prefix='soak_rss_'))
     results = []
-    for index, (mode, minutes) in enumerate((('lockstep', args.lockstep_minutes),
-                                             ('realtime', args.realtime_minutes))):
+    for mode, minutes in (('lockstep', args.lockstep_minutes),
+                          ('realtime', args.realtime_minutes)):
         if minutes <= 0.0:
             continue
-        domain = 1 + (os.getpid() * 31 + index) % 100
+        domain = reserve_domain_id()
         phase = run_phase(args.scenario, mode, minutes, args.sample, root, domain)
         phase['memory'] = memory(phase['samples'], args.warmup)
         phase['estimates'] = estimate_ranges(phase['bag'])

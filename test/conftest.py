@@ -2,7 +2,9 @@
 Shared pytest fixtures: an isolated DDS domain per run, private rclpy contexts, spin helpers.
 
 Every process that starts DDS in this suite runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-and a ``ROS_DOMAIN_ID`` unique to this test run, so parallel runs never see each other.
+and a ``ROS_DOMAIN_ID`` reserved for this pytest process (robust_adaptive_control.domain, the
+domain_coordinator mechanism of ROS 2's own tests: one id per process, so per xdist worker too),
+so parallel runs never see each other. ``RAC_TEST_DOMAIN_ID`` picks the id by hand.
 """
 
 from __future__ import annotations
@@ -15,18 +17,12 @@ import time
 from hypothesis import HealthCheck
 from hypothesis import settings
 import pytest
+from robust_adaptive_control.domain import reserve_domain_id
 
-
-def _unique_domain_id() -> int:
-    """Pick a domain id in 1..100 from this process id and the clock (one per test run)."""
-    return 1 + (os.getpid() * 7919 + time.monotonic_ns() // 1_000_000) % 100
-
-
-# Set before any test module imports rclpy, so child processes inherit them too.
+# Set before any test module imports rclpy, so child processes inherit them too. The id stays
+# reserved until this process exits.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-if 'RAC_TEST_DOMAIN_ID' not in os.environ:
-    os.environ['RAC_TEST_DOMAIN_ID'] = str(_unique_domain_id())
-os.environ['ROS_DOMAIN_ID'] = os.environ['RAC_TEST_DOMAIN_ID']
+os.environ['ROS_DOMAIN_ID'] = os.environ.get('RAC_TEST_DOMAIN_ID') or str(reserve_domain_id())
 
 settings.register_profile(
     'ci', max_examples=30, deadline=None, derandomize=True,

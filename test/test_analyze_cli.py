@@ -21,10 +21,10 @@ from robust_adaptive_control.cli import analyze
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.scenarios import run_scenario
 from std_msgs.msg import Float64MultiArray
-from test_bag_log import failure_topics
-from test_bag_log import simulator_status
-from test_bag_log import STATUS_TYPE
-from test_bag_log import write_run_bag
+from support.run_bags import failure_topics
+from support.run_bags import simulator_status
+from support.run_bags import STATUS_TYPE
+from support.run_bags import write_run_bag
 
 LOOSE = ('det_min', 'det_min_nominal', 'mismatch_max')  # recomputed from q: round-off only
 

@@ -21,9 +21,9 @@ from rosbags.typesys import Stores
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import Header
-from test_bag_writer import N
-from test_bag_writer import T0
-from test_bag_writer import write_demo_bag
+from support.bags import N
+from support.bags import T0
+from support.bags import write_demo_bag
 import yaml
 
 

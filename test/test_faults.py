@@ -25,9 +25,9 @@ from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.recording.names import stamped_path
 from robust_adaptive_control.recording.names import unique_path
 from std_srvs.srv import Trigger
-from test_bag_writer import write_demo_bag
-from test_simulator_node import make_pair
-from test_simulator_node import MS
+from support.bags import write_demo_bag
+from support.sim_probe import make_pair
+from support.sim_probe import MS
 
 ROOT = Path(__file__).resolve().parents[1]
 

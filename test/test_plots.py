@@ -7,8 +7,8 @@ import pytest
 from robust_adaptive_control.analysis import plots
 from robust_adaptive_control.analysis.bag_log import read_bag_log
 from robust_adaptive_control.scenarios import run_scenario
-from test_bag_log import failure_topics
-from test_bag_log import write_run_bag
+from support.run_bags import failure_topics
+from support.run_bags import write_run_bag
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 ARM_FIGURES = ('path', 'error', 'torques', 'estimates', 'passive', 'latency')

@@ -20,10 +20,10 @@ from robust_adaptive_control.recording.recover import recover
 from robust_adaptive_control.recording.recover import recover_bag
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Float64MultiArray
-from test_bag_writer import N
-from test_bag_writer import REMOTE_QOS
-from test_bag_writer import T0
-from test_bag_writer import write_demo_bag
+from support.bags import N
+from support.bags import REMOTE_QOS
+from support.bags import T0
+from support.bags import write_demo_bag
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,11 +17,11 @@ from robust_adaptive_control.recording.errors import BagError
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from test_bag_writer import clock
-from test_bag_writer import joint_state
-from test_bag_writer import REMOTE_QOS
-from test_bag_writer import state
-from test_bag_writer import T0
+from support.bags import clock
+from support.bags import joint_state
+from support.bags import REMOTE_QOS
+from support.bags import state
+from support.bags import T0
 
 pytestmark = pytest.mark.ros
 

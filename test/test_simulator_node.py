@@ -22,14 +22,11 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PointStamped
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
 from robust_adaptive_control.dynamics.planar_arm import default_arm
@@ -40,7 +37,6 @@ from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 from robust_adaptive_control.nodes import conversions
 from robust_adaptive_control.nodes import simulator_node
 from robust_adaptive_control.nodes.params import plain
-from robust_adaptive_control.nodes.simulator_node import COMMAND_QOS
 from robust_adaptive_control.nodes.simulator_node import DEFAULT_ARM_Q0
 from robust_adaptive_control.nodes.simulator_node import PeriodErrors
 from robust_adaptive_control.nodes.simulator_node import SimulatorConfig
@@ -48,13 +44,13 @@ from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
 from robust_adaptive_control.planning.kinematics import initial_configuration
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from support.sim_probe import connected
+from support.sim_probe import make_pair
+from support.sim_probe import MS
+from support.sim_probe import Probe
 import yaml
 
-MS = 1_000_000  # ns per step at the default 1 kHz
-PROBE_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 BAD = ((1.0,), (float('nan'), 1.0), (float('inf'), 0.0))  # wrong length, NaN, Inf
 
 
@@ -66,75 +62,6 @@ def arm_command(k):
 def joint_command(k):
     """Deterministic torque (N m) for step k of the joint, through a velocity reversal."""
     return (0.6 * cos(0.1 * k),)
-
-
-class Probe(Node):
-    """
-    Controller stand-in: records every message and answers each new state stamp once.
-
-    :param policy: step k -> command values, or None to send nothing.
-    :param limit: number of commands to send at most.
-    """
-
-    def __init__(self, policy=None, limit=0, **kwargs):
-        super().__init__('probe', **kwargs)
-        self.policy, self.limit = policy, limit
-        self.states, self.clocks, self.tips, self.status = [], [], [], None
-        self.sent = 0
-        self._last_answered = None
-        self.publisher = self.create_publisher(Float64MultiArray, 'effort_commands', COMMAND_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_state, PROBE_QOS)
-        self.create_subscription(Clock, '/clock', self.clocks.append, PROBE_QOS)
-        self.create_subscription(PointStamped, 'end_effector', self.tips.append, PROBE_QOS)
-        self.create_subscription(DiagnosticStatus, 'simulator/status', self._on_status,
-                                 STATUS_QOS)
-
-    def _on_state(self, msg):
-        stamp, q, qd, tau = conversions.joint_state_values(msg)
-        self.states.append((stamp, q, qd, tau))
-        if self.policy is not None and stamp != self._last_answered and self.sent < self.limit:
-            self._last_answered = stamp
-            self.send(self.policy(stamp // MS))
-
-    def _on_status(self, msg):
-        self.status = {kv.key: kv.value for kv in msg.values}
-        self.status['level'] = msg.level
-
-    def send(self, values, answers=None):
-        """Publish a command; ``answers``: the stamp (ns) it answers (tagged as the controller)."""
-        if answers is None:
-            msg = Float64MultiArray()
-            msg.data = [float(v) for v in values]
-        else:
-            msg = conversions.float64_array_message(len(values), tagged=True)
-            conversions.fill_float64_array(msg, [float(v) for v in values])
-            conversions.tag_command(msg, None if answers == 'none' else answers)
-        self.publisher.publish(msg)
-        self.sent += 1
-
-    def distinct(self):
-        """First message of each stamp, in stamp order: stamp -> (q, qd, tau)."""
-        out = {}
-        for stamp, q, qd, tau in self.states:
-            out.setdefault(stamp, (q, qd, tau))
-        return dict(sorted(out.items()))
-
-
-def connected(sim, probe):
-    """Both directions matched (commands and states), so no first message is lost."""
-    return (probe.publisher.get_subscription_count() > 0
-            and sim.count_publishers('effort_commands') > 0
-            and probe.count_publishers('joint_states') > 0)
-
-
-def make_pair(make_node, executor, spin, overrides, policy=None, limit=0):
-    """Start the probe first, then the simulator, and wait until they are connected."""
-    probe = make_node(Probe, policy=None, limit=limit)
-    sim = make_node(SimulatorNode, parameter_overrides=[
-        Parameter(name, value=value) for name, value in overrides.items()])
-    spin(executor, lambda: connected(sim, probe), 10.0, 'probe and simulator connected')
-    probe.policy = policy
-    return sim, probe
 
 
 def headless(plant, command, steps):

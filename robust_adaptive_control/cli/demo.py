@@ -93,6 +93,7 @@ from robust_adaptive_control.analysis.stall import UNITS as STALL_UNITS
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.analyze import format_table
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
+from robust_adaptive_control.domain import reserve_domain_id
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DemoScenario
@@ -226,7 +227,7 @@ class DemoOptions:
     :param output: the run folder (created; must not exist).
     :param figures: write the figures.
     :param realtime: realtime priority and busy wait of the simulator.
-    :param domain_id: ROS domain of the run.
+    :param domain_id: ROS domain of the run; None: reserve a free one when it starts.
     :param clock_period: simulation time between two ``/clock`` messages (s).
     :param thresholds: the realtime health thresholds of the verdict.
     :param stall: the controller stall to inject (``--stall-controller``), None for none.
@@ -241,7 +242,7 @@ class DemoOptions:
     output: Path
     figures: bool
     realtime: RealtimeSettings
-    domain_id: int
+    domain_id: int | None
     clock_period: float = CLOCK_PERIOD
     thresholds: Thresholds = Thresholds()
     stall: StallPlan | None = None
@@ -290,9 +291,6 @@ def fifo_permitted(priority: int = REALTIME_PRIORITY) -> bool:
     return True
 
 
-def unique_domain_id() -> int:
-    """Pick a ROS domain id in 1..100 from the process id and the clock (one per run)."""
-    return 1 + (os.getpid() * 7919 + time.time_ns() // 1_000_000) % 100
 
 
 def default_output(root: Path = Path('runs')) -> Path:
@@ -337,8 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='simulation time between two /clock messages; 0 publishes one '
                              'with every state (default: %(default)s)')
     parser.add_argument('--domain-id', type=int, metavar='ID',
-                        help='ROS domain (default: $ROS_DOMAIN_ID, else one picked for the '
-                             'run)')
+                        help='ROS domain (default: $ROS_DOMAIN_ID, else a free one reserved for '
+                             'the run, as ROS 2 tests do)')
     parser.add_argument('--max-missed', type=float, metavar='PCT', default=MAX_MISSED_PCT,
                         help="realtime verdict: largest share of the plant's steps whose "
                              'command did not answer the state the step started from, in %% '
@@ -378,8 +376,8 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
     domain = args.domain_id
     if domain is None:
         env = os.environ.get('ROS_DOMAIN_ID', '')
-        domain = int(env) if env.isdigit() else unique_domain_id()
-    if not 0 <= domain <= 232:
+        domain = int(env) if env.isdigit() else None  # reserved when the run starts
+    if domain is not None and not 0 <= domain <= 232:
         parser.error(f'the ROS domain id must be in 0..232 (got {domain})')
     if not 0.0 <= args.clock_period <= 1.0:
         parser.error(f'--clock-period must be in 0..1 s (got {args.clock_period})')
@@ -1795,6 +1793,10 @@ def run_demo(options: DemoOptions) -> int:
     :param options: what to run.
     :return: the exit status (see :func:`report`).
     """
+    if options.domain_id is None:
+        # A free id, held until this process exits: no other run (demo, tests, benchmarks, ROS 2's
+        # own tests) can take it meanwhile (robust_adaptive_control.domain).
+        options = replace(options, domain_id=reserve_domain_id())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(options.domain_id)
     try:

@@ -10,19 +10,27 @@ so parallel runs never see each other. ``RAC_TEST_DOMAIN_ID`` picks the id by ha
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 
 from hypothesis import HealthCheck
 from hypothesis import settings
 import pytest
 from robust_adaptive_control.domain import reserve_domain_id
+from robust_adaptive_control.planning.singularity import CACHE_ENV
+from support import processes
 
 # Set before any test module imports rclpy, so child processes inherit them too. The id stays
 # reserved until this process exits.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('RAC_TEST_DOMAIN_ID') or str(reserve_domain_id())
+# Singularity maps go to a cache of this run (never the user's ~/.cache), for the nodes the tests
+# start too; removed at the end of the run.
+_CACHE = tempfile.mkdtemp(prefix='rac_test_cache_')
+os.environ[CACHE_ENV] = _CACHE
 
 settings.register_profile(
     'ci', max_examples=30, deadline=None, derandomize=True,
@@ -138,3 +146,86 @@ def cpu_load():
         yield load
     finally:
         load.stop()
+
+
+# ---------------------------------------------------------------- processes and shared memory
+
+processes.install()
+_SEGMENTS_AT_START = processes.segments()
+_LEAKED: list[str] = []
+LEAK_GRACE = 5.0  # s a process the test stopped may take to exit before it counts as left
+
+
+@pytest.fixture(autouse=True)
+def no_process_left_behind():
+    """
+    Fail a test that leaves a process running (killed first, with its process group).
+
+    Processes of module- or session-scoped fixtures that were running before the test are not
+    the test's. Whatever a test leaves, the next test starts without it.
+    """
+    root = os.getpid()
+    before = set(processes.related(root))
+    yield
+    new = processes.related(root)
+    left = processes.wait_gone(set(new) - before, LEAK_GRACE)
+    if left:
+        names = [new[pid] for pid in sorted(left)]
+        processes.kill(left)
+        processes.wait_gone(left, LEAK_GRACE)
+        _LEAKED.extend(names)
+        pytest.fail(f'the test left {len(left)} process(es) running (now killed): '
+                    + '; '.join(names), pytrace=False)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """End of the run: kill anything of ours still running, remove dead DDS segments."""
+    left = processes.related(os.getpid())
+    if left:
+        _LEAKED.extend(left.values())
+        processes.kill(set(left))
+        session.exitstatus = 1
+    session.config._rac_removed = processes.remove_dead_segments(_SEGMENTS_AT_START)
+    shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Say whether anything leaked: processes, and the DDS segments removed after the run."""
+    if _LEAKED:
+        terminalreporter.write_line(f'LEAKED {len(_LEAKED)} process(es), killed: '
+                                    + '; '.join(_LEAKED), red=True)
+    else:
+        terminalreporter.write_line('no process left behind')
+    removed = getattr(config, '_rac_removed', 0)
+    if removed:
+        terminalreporter.write_line(f'removed {removed} shared-memory file(s) of DDS '
+                                    'participants that died without shutting down')
+
+
+# ---------------------------------------------------------------- markers
+
+def pytest_collection_finish(session):
+    """
+    ``-m "not ros"``: make any DDS use fail loudly, so a test missing its ``ros`` marker shows.
+
+    Once every test module is imported: ``rclpy.init`` raises in this process, and a process a
+    test starts cannot load rclpy (``RMW_IMPLEMENTATION`` names a middleware that is not there:
+    rcl exits with status 102 when it is loaded).
+    """
+    expression = session.config.getoption('markexpr', '') or ''
+    if 'not ros' not in expression:
+        return
+    import rclpy
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError('rclpy.init in a test run with -m "not ros": mark the test ros')
+
+    rclpy.init = refuse
+    os.environ['RMW_IMPLEMENTATION'] = 'rmw_none_in_a_not_ros_run'
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark as ``ros`` every test that uses an rclpy context, directly or through a fixture."""
+    for item in items:
+        if 'rclpy_context' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.ros)

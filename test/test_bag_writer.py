@@ -26,6 +26,7 @@ from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.recording.errors import MessageDefinitionError
 from robust_adaptive_control.recording.recover import recover_bag
 from rosbags.highlevel import AnyReader
+from std_msgs.msg import Float64MultiArray
 from support.bags import joint_state
 from support.bags import N
 from support.bags import REMOTE_QOS
@@ -228,10 +229,9 @@ def test_flush_puts_complete_chunks_on_disk(tmp_path):
     assert after > before + 10 * 40
 
 
+DATA16 = serialize_message(Float64MultiArray(data=[1.0] * 16)).hex()
 DISK_FULL_SCRIPT = textwrap.dedent("""
     import resource, signal, sys, time
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import Float64MultiArray
     from robust_adaptive_control.recording.bag_writer import BagWriter
     from robust_adaptive_control.recording.errors import BagError
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -239,7 +239,7 @@ DISK_FULL_SCRIPT = textwrap.dedent("""
     writer.add_topic('/s', 'std_msgs/msg/Float64MultiArray')
     # from here on, the file may not grow past 64 KiB: writes fail like on a full disk
     resource.setrlimit(resource.RLIMIT_FSIZE, (65536, 65536))
-    data = serialize_message(Float64MultiArray(data=[1.0] * 16))
+    data = bytes.fromhex(sys.argv[2])  # a serialized Float64MultiArray (no rclpy needed here)
     try:
         for i in range(100000):
             writer.write('/s', data, 1_000_000_000 + i)
@@ -253,7 +253,7 @@ DISK_FULL_SCRIPT = textwrap.dedent("""
 
 def test_disk_full_raises_a_clear_bag_error_and_keeps_what_was_written(tmp_path):
     bag = tmp_path / 'bag'
-    result = subprocess.run([sys.executable, '-c', DISK_FULL_SCRIPT, str(bag)],
+    result = subprocess.run([sys.executable, '-c', DISK_FULL_SCRIPT, str(bag), DATA16],
                             capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert result.returncode == 0, result.stderr
     written_line, message = result.stdout.splitlines()[:2]
@@ -321,7 +321,8 @@ assert 'time.sleep(0.01)' in BACKGROUND_DISK_FULL_SCRIPT and 'writer.close()' in
 
 def test_background_writer_hands_a_disk_full_error_to_the_caller(tmp_path):
     bag = tmp_path / 'bag'
-    result = subprocess.run([sys.executable, '-c', BACKGROUND_DISK_FULL_SCRIPT, str(bag)],
+    result = subprocess.run([sys.executable, '-c', BACKGROUND_DISK_FULL_SCRIPT, str(bag),
+                             DATA16],
                             capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert result.returncode == 0, result.stderr
     written = int(result.stdout.splitlines()[0].split()[1])

@@ -477,6 +477,7 @@ def test_module_entry_point_runs_and_stops_cleanly(make_node, executor, spin):
     assert process.returncode == 0, output
 
 
+@pytest.mark.ros
 def test_module_entry_point_refuses_bad_parameters():
     process = _run_module('-p', 'law:=pd')
     output = _finish(process, 60.0)

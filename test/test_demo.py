@@ -404,17 +404,23 @@ def kill_mid_run(output: Path, node: str) -> tuple[DemoRun, dict[int, str]]:
     proc = start_demo(output, '--scenario', 'joint_pd', '--lockstep', '--duration', '150.0')
     sim_log, bag = output / 'logs' / 'simulator.log', output / 'bag'
     deadline = time.monotonic() + 120.0
-    # Mid-run: the simulator has started and the bag holds a few seconds of data (about
-    # 0.4 MB per 1000 steps of the joint run, the reference windows included).
-    while not (sim_log.is_file() and 'starting in' in sim_log.read_text()
-               and sum(f.stat().st_size for f in bag.glob('*.mcap')) > 1_000_000):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, 'the run did not get going'
-        time.sleep(0.2)
-    children = _children(proc.pid)
-    (victim,) = [pid for pid, cmd in children.items() if f'{node}_node' in cmd]
-    os.kill(victim, signal.SIGKILL)
-    return finish_demo(proc, output, 'joint_pd'), children
+    try:
+        # Mid-run: the simulator has started and the bag holds a few seconds of data (about
+        # 0.4 MB per 1000 steps of the joint run, the reference windows included).
+        while not (sim_log.is_file() and 'starting in' in sim_log.read_text()
+                   and sum(f.stat().st_size for f in bag.glob('*.mcap')) > 1_000_000):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, 'the run did not get going'
+            time.sleep(0.2)
+        children = _children(proc.pid)
+        (victim,) = [pid for pid, cmd in children.items() if f'{node}_node' in cmd]
+        os.kill(victim, signal.SIGKILL)
+        return finish_demo(proc, output, 'joint_pd'), children
+    finally:
+        # Whatever failed above, the 150 s demo (its own session) must not run on.
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
 
 
 @pytest.mark.ros

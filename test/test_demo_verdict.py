@@ -261,6 +261,7 @@ def test_only_recorder_and_trajectory_are_niced_and_only_in_realtime():
     assert all(niceness(n, 'lockstep') == 0 for n in ('recorder', 'trajectory'))
 
 
+@pytest.mark.ros
 def test_lowering_the_demo_lowers_every_thread_of_it():
     # In a child interpreter: niceness cannot be lowered back without privileges.
     script = (

@@ -133,6 +133,7 @@ def test_a_live_initial_state_beyond_the_bound_is_refused_and_the_old_one_kept(
 # ---------------------------------------------------------------- start-up and files
 
 
+@pytest.mark.ros
 def test_unknown_keys_of_a_params_file_are_named_in_a_warning(tmp_path):
     params_file = tmp_path / 'sim.yaml'
     params_file.write_text('simulator:\n  ros__parameters:\n    mode: lockstep\n'
@@ -166,6 +167,7 @@ def test_unknown_overrides_are_found(make_node):
 
 @pytest.mark.parametrize('content', [None, 'simulator:\n  ros__parameters:\n    mode: [lockstep\n',
                                      '\x00\xff\xfe'])
+@pytest.mark.ros
 def test_a_missing_or_broken_params_file_is_one_line_and_exit_2(tmp_path, content):
     path = tmp_path / 'params.yaml'
     if content is not None:
@@ -182,12 +184,14 @@ def test_params_one_line_drops_rcl_locations():
     assert params.one_line(RuntimeError('')) == 'RuntimeError'
 
 
+@pytest.mark.ros
 def test_a_run_folder_that_cannot_be_created_is_one_line_and_exit_2():
     result = _run('robust_adaptive_control.cli.demo', '--output', '/proc/x/y', timeout=120.0)
     assert result.returncode == 2, result.stderr
     _one_line_error(result.stderr, 'cannot create the run folder /proc/x/y')
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('metadata', [os.urandom(256), None])
 def test_replay_and_analyze_of_a_bag_with_bad_metadata_are_one_line(tmp_path, metadata):
     bag = tmp_path / 'bag'

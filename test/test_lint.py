@@ -29,13 +29,12 @@ def test_ruff_clean():
 @pytest.mark.linter
 def test_core_never_imports_rclpy(tmp_path):
     """The banned-api rule fires on the core layer (guards against a broken ruff.toml)."""
-    probe = ROOT / 'robust_adaptive_control' / 'dynamics' / '_lint_probe_tmp.py'
-    probe.write_text('"""Probe."""\n\nimport rclpy  # noqa: F401\nfrom sensor_msgs.msg import '
-                     'JointState  # noqa: F401\n')
-    try:
-        result = subprocess.run([*_ruff(), 'check', '--no-cache', '--select', 'TID251',
-                                 str(probe)], capture_output=True, text=True, cwd=ROOT)
-    finally:
-        probe.unlink()
+    # Linted from stdin as if it were a core file: nothing is written into the source tree.
+    source = ('"""Probe."""\n\nimport rclpy  # noqa: F401\nfrom sensor_msgs.msg import '
+              'JointState  # noqa: F401\n')
+    result = subprocess.run(
+        [*_ruff(), 'check', '--no-cache', '--select', 'TID251', '--stdin-filename',
+         'robust_adaptive_control/dynamics/_lint_probe.py', '-'], input=source,
+        capture_output=True, text=True, cwd=ROOT)
     assert result.returncode != 0
     assert result.stdout.count('TID251') == 2, result.stdout

@@ -179,6 +179,7 @@ class _StopsItself(Node):
         self.create_timer(0.05, lambda: rclpy.shutdown())
 
 
+@pytest.mark.ros
 def test_main_spins_until_shutdown_and_cleans_up():
     nodes = []
 
@@ -192,6 +193,7 @@ def test_main_spins_until_shutdown_and_cleans_up():
         nodes[0].get_name()
 
 
+@pytest.mark.ros
 def test_main_catches_keyboard_interrupt():
     def interrupted(node, executor):
         raise KeyboardInterrupt
@@ -200,6 +202,7 @@ def test_main_catches_keyboard_interrupt():
     assert not rclpy.ok()
 
 
+@pytest.mark.ros
 def test_main_reports_a_refused_configuration():
     def refused():
         raise ValueError('rate must be positive')
@@ -208,6 +211,7 @@ def test_main_reports_a_refused_configuration():
     assert not rclpy.ok()
 
 
+@pytest.mark.ros
 def test_main_keeps_or_restores_the_signal_handlers():
     import signal
 

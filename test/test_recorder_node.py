@@ -37,6 +37,7 @@ from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import Header
+from support import processes
 
 pytestmark = pytest.mark.ros
 
@@ -361,7 +362,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_flush_period(tmp_path):
 def test_unwritable_output_exits_non_zero_with_a_message(tmp_path):
     (tmp_path / 'file').write_text('x')
     process = start_recorder(tmp_path / 'file' / 'bag', tmp_path)
-    output, _ = process.communicate(timeout=60)
+    output, _ = processes.finish(process, 60)
     assert process.returncode == 1
     assert 'recorder: error: cannot create bag folder' in output
     assert 'Traceback' not in output

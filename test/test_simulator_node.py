@@ -45,6 +45,7 @@ from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
 from robust_adaptive_control.planning.kinematics import initial_configuration
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
+from support import processes
 from support.sim_probe import connected
 from support.sim_probe import make_pair
 from support.sim_probe import MS
@@ -496,9 +497,10 @@ def test_process_runs_and_shuts_down_cleanly(make_node, executor, spin, mode, si
     assert 'final counts: steps=' in err  # the counters, logged when the run ends
 
 
+@pytest.mark.ros
 def test_process_refuses_bad_parameters():
     child = _start('-p', 'model:=crane')
-    _, err = child.communicate(timeout=30.0)
+    _, err = processes.finish(child, 30.0)
     assert child.returncode == 1
     assert "model must be one of arm, joint (got 'crane')" in err
 

@@ -50,6 +50,7 @@ from robust_adaptive_control.planning.failure_replan import replan_after_failure
 from robust_adaptive_control.planning.sine import sine_reference
 from robust_adaptive_control.planning.sine import SineParams
 from rosgraph_msgs.msg import Clock
+from support import processes
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 from visualization_msgs.msg import MarkerArray
@@ -475,17 +476,19 @@ def test_main_streams_and_shuts_down_cleanly_on_sigint(probe, spin, executor):
     assert 'Traceback' not in output
 
 
+@pytest.mark.ros
 def test_main_exits_zero_when_the_reference_has_ended():
     # start_time 0 on the system clock: the circle ended in 1970, so it exits at once.
     process = _run_main('-p', 'start_time:=0.0', '-p', 'exit_when_done:=true')
-    output, _ = process.communicate(timeout=60.0)
+    output, _ = processes.finish(process, 60.0)
     assert process.returncode == 0, output
     assert 'the reference has ended' in output
 
 
+@pytest.mark.ros
 def test_main_exits_non_zero_on_invalid_parameters():
     process = _run_main('-p', 'mode:=square')
-    output, _ = process.communicate(timeout=60.0)
+    output, _ = processes.finish(process, 60.0)
     assert process.returncode == 1
     assert "'circle' or 'sine'" in output
 

@@ -68,12 +68,15 @@ class JointFailure:
         step); False: the law detects it from the applied efforts.
     :param policy: what the planner does if the remaining path is unsafe for the new split:
         ``'stop'``, ``'shrink'`` or ``'continue'``.
+    :param notify_delay: with ``notified``: the notification reaches the law this many steps
+        after the failure step (a status that arrives after the failure's state over DDS).
     """
 
     joint: int
     time: float
     notified: bool = False
     policy: str = 'stop'
+    notify_delay: int = 0
 
 
 @dataclass(frozen=True)
@@ -351,8 +354,8 @@ def _run_failure(scenario: Scenario) -> RunLog:
     for k in range(steps):
         if k == k_fail:
             plant.fail_joint(failure.joint)
-            if failure.notified:
-                law.report_failure(failure.joint, plant.t)
+        if failure.notified and k == k_fail + failure.notify_delay:
+            law.report_failure(failure.joint, plant.t)
         state = plant.x
         result = law.step(plant.t, state[:n], state[n:], reference, effort=plant.applied)
         if len(law.switches) != switches:

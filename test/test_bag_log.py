@@ -397,7 +397,10 @@ def test_controller_state_alone_gives_the_switch(failure_run, tmp_path):
     for key in ('failure_time', 'detection_delay', 'error_max_after_failure',
                 'error_rms_before_failure', 'passive_torque_max'):
         assert got[key] is None, key
-    assert got['error_at_switch'] == pytest.approx(0.0009, abs=1e-4)
+    # The tracking error at the switch step, straight from the run (independent of the bag).
+    k = round(failure_run.events['switch_time'] / failure_run.scenario.dt)
+    expected = math.hypot(failure_run.signals['e_x'][k], failure_run.signals['e_y'][k])
+    assert got['error_at_switch'] == pytest.approx(expected, rel=1e-12)
 
 
 def test_status_alone_gives_the_failure_without_a_switch(tmp_path):

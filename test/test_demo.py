@@ -26,6 +26,7 @@ about 2.5 minutes in all on the 2-core machine.
 
 import contextlib
 from dataclasses import dataclass
+from dataclasses import replace
 from functools import cached_property
 import json
 import os
@@ -291,7 +292,9 @@ def test_arm_runs_meet_the_acceptance_bands(runs):
     assert len(results) == len(BANDS['arm_default']) + 1
     assert failures(results) == [], [r.to_dict() for r in failures(results)]
     # The demo printed the same bands for its full-length run.
-    assert all(row['passed'] for row in runs.lockstep('arm_cartesian').record['bands'])
+    printed = runs.lockstep('arm_cartesian').record['bands']
+    assert len(printed) == len(BANDS['arm_default'])
+    assert all(row['passed'] for row in printed)
 
 
 @pytest.mark.ros
@@ -344,7 +347,10 @@ def test_default_realtime_run(runs):
     counts = record['simulator_counts']
     # Realtime: steps follow the wall clock; the run covers the 2.5 s of simulation time.
     assert counts['steps'] >= 2500 and record['control_steps'] > 0
-    assert record['error_rms_after_2s'] is not None
+    # Tracking in realtime: the tip within the 1 cm band of spec 5 over [2, 2.5] s (the
+    # headless run of the same 2.5 s gives 0.16 mm; the full-length bands are checked
+    # by the loaded run below and by every default demo).
+    assert record['error_rms_after_2s'] < 0.01, record['error_rms_after_2s']
 
 
 @pytest.mark.ros
@@ -581,7 +587,8 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     # The demo judged the run against its headless twin's failure bands (analysis/bands.py).
     assert {row['quantity'] for row in run.record['bands']} >= {
         'error_max_after_failure', 'recovery_time_1cm', 'passive_torque_max'}
-    assert all(row['passed'] for row in run.record['bands']), run.record['bands']
+    assert run.record['bands'] and all(row['passed'] for row in run.record['bands']), \
+        run.record['bands']
     # The bag shows the failure (simulator status) and the switch (controller failures).
     assert run.record['published_and_recorded']['/controller/failures']['recorded'] >= 2
     assert run.record['published_and_recorded']['/simulator/status']['recorded'] >= 2
@@ -590,13 +597,19 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     # The planner's verdict is in the bag too (the trajectory node's diagnostics).
     assert failure['decision_action'] == 'continue'
     assert failure['decision_reason'].startswith('after joint 3 failed, the remaining path')
-    if switch == FAILURE_TIME:
-        # Notified at the failure step: the same run as the headless arm_failure_joint3_notified.
-        headless = run_scenario('arm_failure_joint3_notified', duration=run.answered_steps * DT)
-        from robust_adaptive_control.control.failover import failure_metrics
-        expected = failure_metrics(headless, FAILURE_TIME, 2)
-        for key in ('error_max_after_failure', 'error_at_switch', 'passive_torque_max'):
-            assert failure[key] == pytest.approx(expected[key], rel=RTOL, abs=ATOL), key
+    # The same run as the headless arm_failure_joint3_notified, notified at the step the node
+    # switched at (the failure step, or a step or a few later when the status reached the
+    # controller after that state): always compared, never skipped.
+    from robust_adaptive_control.control.failover import failure_metrics
+    from robust_adaptive_control.scenarios import get_scenario
+    delay = round((switch - FAILURE_TIME) / DT)
+    twin = get_scenario('arm_failure_joint3_notified')
+    twin = replace(twin, failure=replace(twin.failure, notify_delay=delay))
+    headless = run_scenario(twin, duration=run.answered_steps * DT)
+    assert headless.events['switch_time'] == pytest.approx(switch, abs=1e-12)
+    expected = failure_metrics(headless, FAILURE_TIME, 2)
+    for key in ('error_max_after_failure', 'error_at_switch', 'passive_torque_max'):
+        assert failure[key] == pytest.approx(expected[key], rel=RTOL, abs=ATOL), key
 
 
 @pytest.mark.ros

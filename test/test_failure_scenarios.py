@@ -72,7 +72,8 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(name):
     k = switch_step(log)
     assert np.all(log.command[k:, 2] == 0.0)
     assert np.all(np.abs(log.command[k:]) <= FAILURE_TORQUE_LIMIT)
-    assert max(m['torque_peak_after_switch']) < 2.0  # measured 1.52 N m
+    # Measured 1.52 N m; the bound leaves a 30 % margin (a change of gains or data shows).
+    assert max(m['torque_peak_after_switch']) < 2.0
     assert np.abs(log.command[k] - log.command[k - 1]).max() < 0.5  # no spike at the switch
 
 
@@ -94,8 +95,16 @@ def test_detection_latency_is_what_the_detector_claims():
     # and the new law commands from that last state on.
     c = np.abs(log.command[K_FAIL:, 2])
     visible = (c > settings.min_effort) & (c > settings.threshold + settings.relative * c)
+    assert visible.any()
     k_evidence = K_FAIL + int(np.argmax(visible))
-    assert k_evidence == K_FAIL + 47  # joint 3 carried 0.020 N m at the failure
+    # Before the switch the law does not know of the failure: joint 3's commands are those of
+    # the same run without a failure, whose first conclusive one after K_FAIL is the evidence
+    # step (47 steps after the failure here: joint 3 carried only 0.020 N m then).
+    intact = run_scenario(replace(get_scenario('arm_failure_joint3'), failure=None),
+                          duration=(k_evidence + 10) * log.scenario.dt)
+    c0 = np.abs(intact.command[K_FAIL:, 2])
+    visible0 = (c0 > settings.min_effort) & (c0 > settings.threshold + settings.relative * c0)
+    assert k_evidence == K_FAIL + int(np.argmax(visible0))
     assert switch_step(log) == k_evidence + settings.confirm_steps
     assert log.events['detection_latency_steps'] == settings.confirm_steps
     assert log.events['detection_source'] == 'effort'

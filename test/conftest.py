@@ -10,6 +10,7 @@ so parallel runs never see each other. ``RAC_TEST_DOMAIN_ID`` picks the id by ha
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
@@ -101,6 +102,26 @@ def spin_until(executor, predicate, timeout_sec: float = 10.0, message: str = ''
 def spin():
     """Return :func:`spin_until` so tests can use it without importing conftest."""
     return spin_until
+
+
+@pytest.fixture(scope='session')
+def colcon_install(tmp_path_factory):
+    """
+    Build the package with colcon (from PyPI) once per run; return its install prefix.
+
+    Shared by the package-layout and launch-file tests (one build instead of two).
+    """
+    root = Path(__file__).resolve().parents[1]
+    work = tmp_path_factory.mktemp('colcon')
+    colcon = Path(sys.executable).with_name('colcon')
+    assert colcon.exists(), 'colcon is a pinned test dependency (requirements.txt)'
+    result = subprocess.run(
+        [str(colcon), '--log-base', str(work / 'log'), 'build', '--base-paths', str(root),
+         '--build-base', str(work / 'build'), '--install-base', str(work / 'install'),
+         '--packages-select', 'robust_adaptive_control'],
+        capture_output=True, text=True, cwd=work, timeout=300)
+    assert result.returncode == 0, f'colcon build failed:\n{result.stdout}\n{result.stderr}'
+    return work / 'install' / 'robust_adaptive_control'
 
 
 class CpuLoad:

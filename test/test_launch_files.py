@@ -260,16 +260,8 @@ def test_config_folder_of_the_source_tree(monkeypatch):
     assert launch_common.config_file('recorder') == ROOT / 'config' / 'recorder.yaml'
 
 
-def test_colcon_installs_launch_and_config_where_ros2_launch_looks(tmp_path):
-    colcon = Path(sys.executable).with_name('colcon')
-    assert colcon.exists(), 'colcon is a pinned test dependency (requirements.txt)'
-    result = subprocess.run(
-        [str(colcon), '--log-base', str(tmp_path / 'log'), 'build', '--base-paths', str(ROOT),
-         '--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install'),
-         '--packages-select', PACKAGE], capture_output=True, text=True, cwd=tmp_path,
-        timeout=300)
-    assert result.returncode == 0, f'colcon build failed:\n{result.stdout}\n{result.stderr}'
-    prefix = tmp_path / 'install' / PACKAGE
+def test_colcon_installs_launch_and_config_where_ros2_launch_looks(colcon_install, tmp_path):
+    prefix = colcon_install
     share = prefix / 'share' / PACKAGE
     # ros2 launch <package> <file> opens <share>/launch/<file> (any depth below share works,
     # launch/ is the convention); the launch files read <share>/config/<node>.yaml.

@@ -6,27 +6,10 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'robust_adaptive_control'
 EXECUTABLES = ('simulator', 'controller', 'trajectory', 'recorder', 'replay', 'analyze',
                'reproduce', 'singularity_map', 'recover_bag', 'demo')
-
-
-@pytest.fixture(scope='module')
-def colcon_install(tmp_path_factory):
-    """Build with colcon (from PyPI) into a temporary folder; return the install base."""
-    work = tmp_path_factory.mktemp('colcon')
-    colcon = Path(sys.executable).with_name('colcon')
-    assert colcon.exists(), 'colcon is a pinned test dependency (requirements.txt)'
-    result = subprocess.run(
-        [str(colcon), '--log-base', str(work / 'log'), 'build', '--base-paths', str(ROOT),
-         '--build-base', str(work / 'build'), '--install-base', str(work / 'install'),
-         '--packages-select', PACKAGE],
-        capture_output=True, text=True, cwd=work, timeout=300)
-    assert result.returncode == 0, f'colcon build failed:\n{result.stdout}\n{result.stderr}'
-    return work / 'install' / PACKAGE
 
 
 def test_executables_installed_into_lib(colcon_install):

@@ -84,6 +84,7 @@
       stall_gap: 0.05           # s of simulation time since the last answer: a stall, rejoin
       rejoin_time: 1.25         # s, blend from the present state back to the reference
       torque_rate: 200.0        # N m/s, torque rate limit while rejoining (from 0 at the resume)
+      wall_clock: true          # judge ages against the wall clock (false for a lockstep simulator)
 
     realtime_priority: 0        # SCHED_FIFO priority of every thread, 0 = normal (read-only)
     cpu_affinity: ''            # CPUs of every thread, e.g. '1'; '' keeps them (read-only)

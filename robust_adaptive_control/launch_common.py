@@ -220,6 +220,7 @@ def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None
             controller['cpu_affinity'] = simulator['cpu_affinity'] = cpus
     if mode == 'lockstep':
         controller.update(state_timeout=LOCKSTEP_TIMEOUT, reference_timeout=LOCKSTEP_TIMEOUT)
+        controller['late.wall_clock'] = False  # deterministic whatever the load
     trajectory = {'mode': scenario.reference, 'start_time': 0.0, 'exit_when_done': True,
                   'duration': float(duration or scenario.duration), 'settle_time': SETTLE_TIME,
                   'use_sim_time': True}

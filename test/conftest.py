@@ -174,6 +174,7 @@ def cpu_load():
 processes.install()
 _SEGMENTS_AT_START = processes.segments()
 _LEAKED: list[str] = []
+DEMO_FIXTURES = {'runs', 'stall_run'}  # module fixtures that run demos over DDS
 LEAK_GRACE = 5.0  # s a process the test stopped may take to exit before it counts as left
 
 
@@ -246,7 +247,16 @@ def pytest_collection_finish(session):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Mark as ``ros`` every test that uses an rclpy context, directly or through a fixture."""
+    """
+    Add the markers that follow from a test's fixtures.
+
+    ``ros``: it uses an rclpy context, directly or through a fixture; ``ros`` and ``slow``: it
+    uses a fixture that runs whole demos.
+    """
     for item in items:
-        if 'rclpy_context' in getattr(item, 'fixturenames', ()):
+        names = getattr(item, 'fixturenames', ())
+        if 'rclpy_context' in names:
             item.add_marker(pytest.mark.ros)
+        if DEMO_FIXTURES & set(names):
+            item.add_marker(pytest.mark.ros)
+            item.add_marker(pytest.mark.slow)

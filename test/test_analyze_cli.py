@@ -79,6 +79,7 @@ def test_json_of_a_joint_bag_equals_the_headless_metrics(capsys, bags, runs):
     assert 'det_min' not in got
 
 
+@pytest.mark.slow
 def test_table_compares_bags_side_by_side_and_plots(capsys, bags, tmp_path):
     code = analyze.main([str(bags['arm_short']), str(bags['arm_pd']), '--labels', 'adaptive',
                          'pd', '--plot', str(tmp_path)])

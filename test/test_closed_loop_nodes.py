@@ -103,7 +103,8 @@ def run_loop(rclpy_context, law, model, reference, names, steps, extra=(), clock
     controller = ControllerNode(context=rclpy_context, parameter_overrides=[
         Parameter('law', value=law), Parameter('model', value=model),
         # Generous wall-clock limits: a slow CI machine must never trigger the fallbacks.
-        Parameter('reference_timeout', value=60.0), Parameter('state_timeout', value=60.0)])
+        Parameter('reference_timeout', value=60.0), Parameter('state_timeout', value=60.0),
+        Parameter('late.wall_clock', value=False)])  # lockstep: deterministic under any load
     simulator = SimulatorNode(context=rclpy_context, parameter_overrides=[
         Parameter('mode', value='lockstep'), Parameter('model', value=model),
         Parameter('publish_clock', value=clock), Parameter('publish_end_effector', value=False)])
@@ -184,6 +185,7 @@ def test_circle_from_the_trajectory_node_matches_the_core(rclpy_context):
     assert_agrees_with_headless('arm_default', steps, *arrays(probe, steps)[1:])
 
 
+@pytest.mark.slow
 def test_mrac_first_reference_period_meets_the_bands_and_matches_the_core(rclpy_context):
     # The first period of r = sin(0.05 pi t) (40 s): it holds the first half-cycle peak, the
     # largest error peak (after the second speed maximum, t ~ 24 s) and the input peak.

@@ -462,6 +462,7 @@ def _finish(process, timeout):
         raise AssertionError(f'the controller process did not exit:\n{output}') from None
 
 
+@pytest.mark.slow
 def test_module_entry_point_runs_and_stops_cleanly(make_node, executor, spin):
     probe = make_node(Probe)
     name = f'controller_entry_{os.getpid()}'

@@ -237,6 +237,7 @@ def assert_matches_headless(run: DemoRun) -> None:
                         rtol=RTOL, atol=ATOL, err_msg=key)
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 @pytest.mark.parametrize('scenario', list(LOCKSTEP))
 def test_lockstep_run_ends_and_reports_its_set_up(runs, scenario):
@@ -271,6 +272,7 @@ def test_bag_holds_every_message_the_simulator_published(runs, scenario):
     assert_simulator_topics_complete(runs.lockstep(scenario))
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 @pytest.mark.parametrize('scenario', list(LOCKSTEP))
 def test_bag_holds_every_answer_of_the_controller(runs, scenario):
@@ -314,6 +316,7 @@ def test_mrac_window_meets_its_acceptance_bands(runs):
     assert runs.lockstep('joint_mrac').record['bands'] == []
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_composed_run_records_everything_and_matches_the_headless_run(runs):
     run = runs.get('composed', 'arm_cartesian', '--lockstep', '--composed')
@@ -326,6 +329,7 @@ def test_composed_run_records_everything_and_matches_the_headless_run(runs):
     assert_matches_headless(run)
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_default_realtime_run(runs):
     # The default set-up (realtime at 1 kHz, four processes) over a 2 s reference.
@@ -429,6 +433,7 @@ def kill_mid_run(output: Path, node: str) -> tuple[DemoRun, dict[int, str]]:
             proc.communicate()
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_a_killed_controller_stops_the_demo_and_the_bag_survives(tmp_path):
     run, children = kill_mid_run(tmp_path / 'killed', 'controller')
@@ -448,6 +453,7 @@ def test_a_killed_controller_stops_the_demo_and_the_bag_survives(tmp_path):
     assert record['control_steps'] <= record['simulator_counts']['steps'] + 1
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_a_killed_recorder_leaves_a_recovered_bag(tmp_path):
     run, children = kill_mid_run(tmp_path / 'killed', 'recorder')
@@ -555,6 +561,7 @@ def kinetic_energy(log) -> np.ndarray:
                                                                             strict=True)])
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     # The issue's lockstep test: fully actuated arm on the default circle, joint 3's actuator
@@ -612,6 +619,7 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
         assert failure[key] == pytest.approx(expected[key], rel=RTOL, abs=ATOL), key
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
     # Joint 2 free: the circle lies outside the new split's nonsingular disc; the planner says so
@@ -646,6 +654,7 @@ def test_joint2_failure_is_refused_and_the_arm_brakes(runs):
     assert np.all(log.effort[k + 1:, 1] == 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_realtime_failure_run_switches_only_for_the_real_failure(runs, cpu_load):
     # Realtime, with one CPU burner per CPU at normal priority: commands come late, some

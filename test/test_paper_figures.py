@@ -66,6 +66,7 @@ def test_envelope_of_an_alternating_signal():
     assert_allclose(high, [2.0, 4.0, 5.0])
 
 
+@pytest.mark.slow
 def test_run_view_gives_the_bag_log_fields(logs):
     arm = pf.RunView(logs['arm_default'])
     assert arm.name == 'arm_default'
@@ -182,6 +183,7 @@ def test_input_ablation_figure_zooms_on_held_steps(logs):
     _labelled(fig)
 
 
+@pytest.mark.slow
 def test_write_figures_writes_every_listed_png(logs, tmp_path):
     written = pf.write_figures(logs, tmp_path / 'out', radius=0.49)
     assert [p.name for p in written] == [spec.name for spec in pf.FIGURES]

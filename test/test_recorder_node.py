@@ -368,6 +368,7 @@ def test_unwritable_output_exits_non_zero_with_a_message(tmp_path):
     assert 'Traceback' not in output
 
 
+@pytest.mark.slow
 def test_disk_full_stops_cleanly_with_a_message(make_node, executor, tmp_path):
     probe = Probe(make_node)
     process = start_recorder(tmp_path / 'bag', tmp_path, file_size_limit=96 * 1024)

@@ -59,6 +59,7 @@ def test_bad_arguments_exit_2(tmp_path, capsys, argv, message):
     assert not (tmp_path / 'out').exists()
 
 
+@pytest.mark.slow
 def test_subset_writes_figures_reports_and_json(tmp_path, capsys):
     out = tmp_path / 'rep'
     status = reproduce.main(['--output', str(out), '--scenarios', *SUBSET, '--json'])

@@ -240,3 +240,14 @@ def test_late_policy_freezes_on_late_states_and_limits_the_first_commands_of_a_r
     assert max(abs(a - b) for a, b in zip(third, second, strict=True)) <= 1.0 + 1e-12
     assert late.rejoining(3.0 + 1.25 - 1e-9) and not late.rejoining(3.0 + 1.25)
     assert law.estimates.theta_hat == before  # frozen through the rejoin
+
+
+def test_without_the_wall_clock_a_lockstep_run_at_wall_speed_is_never_late():
+    # States at exactly wall speed (the clock looks realtime), one of them read 10 ms late:
+    # late with the age rule, fresh without it (late.wall_clock false: a lockstep simulator).
+    for wall_clock, expected in ((True, timing.LATE), (False, timing.FRESH)):
+        observer = timing.StateTiming(timing.TimingSettings(wall_clock=wall_clock))
+        kinds = [observer.observe(k * 1e-3, 100.0 + k * 1e-3).kind for k in range(600)]
+        assert set(kinds) == {timing.FRESH}
+        assert observer.realtime_clock
+        assert observer.observe(0.6, 100.6 + 0.01).kind == expected

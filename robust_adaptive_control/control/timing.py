@@ -56,6 +56,10 @@ class TimingSettings:
     :param stall_gap: gap between two answered stamps that starts a rejoin (s), > dt.
     :param rejoin_time: duration of the blend back to the planned reference (s), > 0.
     :param torque_rate: torque rate limit during the rejoin (N m/s), > 0.
+    :param wall_clock: judge ages against the wall clock when the simulation clock runs at
+        wall speed (realtime); False for lockstep, whose states are never late: its speed can
+        come close to wall speed on a loaded machine, and an age rule there would make the
+        deterministic run depend on the load.
     """
 
     dt: float = 1e-3
@@ -65,6 +69,7 @@ class TimingSettings:
     stall_gap: float = 0.05
     rejoin_time: float = 1.25
     torque_rate: float = 200.0
+    wall_clock: bool = True
 
     def __post_init__(self) -> None:
         for name in ('dt', 'late_age', 'stale_age', 'rejoin_time', 'torque_rate'):
@@ -130,8 +135,8 @@ class StateTiming:
         missed = 0 if last is None else max(0, round((t - last) / s.dt) - 1)
         offset = now - t
         self._window(t, now, offset)
-        age = max(0.0, offset - min(self._min_prev, self._min_cur)) if self.realtime_clock \
-            else 0.0
+        age = (max(0.0, offset - min(self._min_prev, self._min_cur))
+               if self.realtime_clock and s.wall_clock else 0.0)
         if age > self.max_age:
             self.max_age = age
         if missed and age > s.stale_age:

@@ -210,6 +210,10 @@ TABLE = [
               'limited meanwhile (s)', range=(1e-3, 60.0)),
     ParamSpec('late.torque_rate', 200.0, 'torque rate limit while rejoining (N m/s), starting '
               'from zero torque at the resume', range=(1e-3, 1e9)),
+    ParamSpec('late.wall_clock', True, 'judge state ages against the wall clock while the '
+              'simulation clock runs at wall speed (realtime simulator); false for a lockstep '
+              'simulator, whose states are never late (a loaded machine can slow lockstep to '
+              'about wall speed, and an age rule would then make the run depend on the load)'),
     ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of every thread of the process, '
               '1 .. 99 (needs root or an rtprio limit; refused: a warning, normal priority); 0 '
               'keeps the normal scheduler. The demo uses one less than the simulator',
@@ -358,7 +362,8 @@ def timing_settings(p: Mapping[str, Any]) -> TimingSettings:
     """Build the late-state thresholds of the ``late.*`` parameters (the core validates)."""
     return TimingSettings(dt=p['dt'], late_age=p['late.age'], late_missed=p['late.missed'],
                           stale_age=p['late.stale_age'], stall_gap=p['late.stall_gap'],
-                          rejoin_time=p['late.rejoin_time'], torque_rate=p['late.torque_rate'])
+                          rejoin_time=p['late.rejoin_time'], torque_rate=p['late.torque_rate'],
+                          wall_clock=bool(p['late.wall_clock']))
 
 
 class _Pending(NamedTuple):

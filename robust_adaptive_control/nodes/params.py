@@ -206,6 +206,21 @@ def one_line(err: BaseException) -> str:
     return text.split(', at /')[0].split(', at ./')[0]
 
 
+def init_from_command_line(args: list[str] | None, report: Callable[[str], None]) -> bool:
+    """
+    ``rclpy.init`` without signal handlers; a command line rcl cannot read is one line.
+
+    :param report: gets ``the command line could not be read: <reason>`` on failure.
+    :return: True when rclpy is initialised.
+    """
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
+        report(f'the command line could not be read: {one_line(err)}')
+        return False
+    return True
+
+
 def unknown_overrides(node: Node) -> list[str]:
     """
     Names given to ``node`` (params file, ``-p``) that it never declared: typos, mostly.
@@ -256,11 +271,8 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         traceback.
     """
     _STOP.clear()
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
-        get_logger('main').fatal(f'could not start: the command line could not be read: '
-                                 f'{one_line(err)}')
+    if not init_from_command_line(
+            args, lambda reason: get_logger('main').fatal(f'could not start: {reason}')):
         return 2
     previous = {sig: signal.signal(sig, _request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None

@@ -28,7 +28,6 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.params import ParamSpec
@@ -300,11 +299,8 @@ def main(args: list[str] | None = None) -> int:
     :return: 0 on a clean stop, 1 if the bag could not be created or a write failed, 2 when
         the command line (``--params-file``, ``--ros-args``) could not be read.
     """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
-        print(f'recorder: error: the command line could not be read: {params.one_line(err)}',
-              file=sys.stderr)
+    if not params.init_from_command_line(
+            args, lambda reason: print(f'recorder: error: {reason}', file=sys.stderr)):
         return 2
     stop = _StopFlag()
     code = 0

@@ -27,7 +27,6 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.recorder_node import message_class
@@ -194,11 +193,8 @@ def main(args: list[str] | None = None) -> int:
     :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 on a bad bag,
         2 when the command line (``--params-file``, ``--ros-args``) could not be read.
     """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as err:  # noqa: BLE001 - rcl raises RCLError/RuntimeError for bad args
-        print(f'replay: error: the command line could not be read: {params.one_line(err)}',
-              file=sys.stderr)
+    if not params.init_from_command_line(
+            args, lambda reason: print(f'replay: error: {reason}', file=sys.stderr)):
         return 2
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -229,6 +229,59 @@ def test_flush_puts_complete_chunks_on_disk(tmp_path):
     assert after > before + 10 * 40
 
 
+def _flushed_bag(path, chunks, per_chunk=30):
+    writer = BagWriter(path, compression='zstd')
+    for name in TOPICS_11:
+        writer.add_topic(name, 'std_msgs/msg/Float64MultiArray')
+    data = serialize_message(state(1))
+    stamp = T0
+    for _ in range(chunks):
+        for name in TOPICS_11:
+            for _ in range(per_chunk):
+                stamp += 1000
+                writer.write(name, data, stamp)
+        writer.flush()
+    return writer
+
+
+TOPICS_11 = [f'/t{i}' for i in range(11)]
+
+
+def test_chunk_indexes_stay_on_disk_and_the_summary_indexes_every_chunk(tmp_path):
+    # The recorder closes a chunk every 0.1 s: the writer's memory must not grow per chunk
+    # (mcap keeps about 1.3 KB of objects per chunk index for the summary, 13 KB/s here).
+    import gc
+    import tracemalloc
+    writer = _flushed_bag(tmp_path / 'warm', 50)
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.take_snapshot()
+        for _ in range(1000):
+            for name in TOPICS_11:
+                writer.write(name, serialize_message(state(2)), T0 + 10**9)
+            writer.flush()
+        gc.collect()
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    growth = sum(s.size_diff for s in after.compare_to(before, 'filename'))
+    assert growth < 100 * 1000, f'{growth / 1000:.0f} B per chunk'
+    writer.close()
+    # The summary written from the file has every chunk's index, with valid offsets: an
+    # indexed reader finds every message through them.
+    bag = tmp_path / 'bag'
+    _flushed_bag(bag, 40).close()
+    with open(bag / 'bag_0.mcap', 'rb') as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert len(summary.chunk_indexes) == 40 == summary.statistics.chunk_count
+        assert sum(1 for _ in reader.iter_messages()) == 40 * 11 * 30
+    assert message_counts(bag) == {name: 40 * 30 for name in TOPICS_11}
+    # and no temporary file is left in the bag folder
+    assert sorted(p.name for p in bag.iterdir()) == ['bag_0.mcap', 'metadata.yaml']
+
+
 DATA16 = serialize_message(Float64MultiArray(data=[1.0] * 16)).hex()
 DISK_FULL_SCRIPT = textwrap.dedent("""
     import resource, signal, sys, time

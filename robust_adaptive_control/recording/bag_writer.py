@@ -10,10 +10,13 @@ Messages are serialized CDR bytes; the writer never deserializes them.
 """
 
 from collections import deque
+from collections.abc import Iterator
 from collections.abc import Mapping
 from collections.abc import Sequence
+import itertools
 import os
 from pathlib import Path
+import tempfile
 import threading
 import time
 from types import TracebackType
@@ -21,6 +24,9 @@ from typing import Any
 from typing import BinaryIO
 from typing import NoReturn
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import ChunkIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from mcap.writer import LIBRARY_IDENTIFIER
 from mcap.writer import Writer
@@ -153,6 +159,64 @@ class _Topic:
         self.count = 0
 
 
+class SpilledChunkIndices:
+    """
+    The MCAP writer's list of chunk indexes, kept in an unlinked temporary file, not in memory.
+
+    ``mcap.writer.Writer`` keeps one ``ChunkIndex`` per chunk until :meth:`Writer.finish` writes
+    them into the summary: about 1.3 KB of Python objects each (11 channels, measured with
+    tracemalloc). A recorder that closes a chunk every 0.1 s to bound what a kill loses would
+    grow by some 10 KB/s, 35 MB per hour. This stand-in serialises each index as it comes
+    (about 200 B on disk) and reads them back one at a time while the summary is written, so the
+    recorder's memory stays flat however long it records. Only ``append``, ``len`` and one
+    iteration are used by the writer (mcap 1.6.0, pinned).
+
+    :param directory: folder of the temporary file (the bag's, so it uses the bag's disk).
+    """
+
+    def __init__(self, directory: str | os.PathLike) -> None:
+        self._file = tempfile.TemporaryFile(dir=directory)
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        """Serialise one chunk index to the end of the file."""
+        builder = RecordBuilder()
+        index.write(builder)
+        self._file.write(builder.end())
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[ChunkIndex]:
+        self._file.flush()
+        self._file.seek(0)
+        try:
+            yield from itertools.islice(StreamReader(self._file, skip_magic=True).records,
+                                        self._count)
+        finally:
+            self._file.seek(0, os.SEEK_END)
+
+    def close(self) -> None:
+        """Delete the file (it has no name: it goes with the process in any case)."""
+        self._file.close()
+
+
+def _spill_chunk_indices(writer: Writer, directory: Path) -> SpilledChunkIndices:
+    """Swap ``writer``'s in-memory chunk index list for a :class:`SpilledChunkIndices`."""
+    attribute = '_Writer__chunk_indices'
+    if not isinstance(getattr(writer, attribute, None), list):
+        raise BagError(f'mcap {LIBRARY_IDENTIFIER} has no chunk index list to spill; '
+                       'install the pinned mcap version (requirements.txt)')
+    try:
+        spilled = SpilledChunkIndices(directory)
+    except OSError as err:
+        raise BagError(f'cannot create a temporary file in {directory}: {err.strerror or err}') \
+            from err
+    setattr(writer, attribute, spilled)
+    return spilled
+
+
 class BagWriter:
     """
     Write one rosbag2 bag folder (MCAP storage); a context manager.
@@ -188,6 +252,7 @@ class BagWriter:
         self._file = self._create_file()
         self._writer: Writer | None = Writer(
             self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._chunk_indices = _spill_chunk_indices(self._writer, self._path)
         try:
             self._writer.start(profile=PROFILE, library=LIBRARY)
             self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(
@@ -345,6 +410,7 @@ class BagWriter:
             writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(metadata)})
             writer.finish()
             self._file.close()
+            self._chunk_indices.close()
             temporary = self._path / (METADATA_FILE + '.tmp')
             temporary.write_text(dump_yaml({METADATA_TOP_KEY: metadata}) + '\n',
                                  encoding='utf-8')
@@ -357,6 +423,7 @@ class BagWriter:
     def _fail(self, err: OSError) -> NoReturn:
         """Keep what is on disk, refuse further writes, and raise a BagError that says why."""
         self._writer = None
+        self._chunk_indices.close()
         try:
             self._file.close()
         except OSError:

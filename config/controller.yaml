@@ -54,7 +54,7 @@
       b: 150.0                  # 1/s^2, reference-model input gain (also the joint pd)
       q: [40.0, 40.0]           # diagonal (q11, q22) of the Lyapunov weight Q
       gamma: [1.5, 1.5, 1.5]    # adaptation gains gamma0..2
-      f_max: 3.0                # N m, robust-term amplitude F_max, >= 0
+      f_max: 3.0                # N m, robust-term amplitude F_max, >= 0, <= joint.torque_limit
       phi: 0.3                  # rad/s, boundary layer Phi (0: sgn)
       k0: [0.0, 0.0, 0.0]       # initial gains k(0) (N m/rad, N m/rad, N m s/rad) (read-only)
       adaptation: true          # false holds the gains k

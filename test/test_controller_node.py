@@ -313,6 +313,7 @@ def test_bad_parameter_values_are_refused_with_their_reason(rig):
         ({'arm__torque_limit': [5.0]}, 'one value per active joint'),
         ({'mrac__q': [40.0, -1.0]}, 'positive definite'),
         ({'mrac__gamma': [1.5, 0.0, 1.5]}, 'gamma[1] must be positive'),
+        ({'mrac__f_max': 20.0}, 'F_max (20 N m) exceeds the torque limit (10 N m)'),
         ({'law': 'mrac'}, 'read-only'),
         ({'cartesian__sigma': 1}, 'Wrong parameter type'),
         # Unstable at dt = 1 ms (control.stability): refused with the bound.

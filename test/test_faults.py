@@ -107,6 +107,13 @@ def test_a_runaway_stops_the_plant_until_reset(make_node, executor, spin):
      r'arm.initial_velocities\[1\] must be a finite number'),
     ({'arm.effort_limits': [50.0, 0.0, 50.0]}, r'arm.effort limit\[1\] must be a finite'),
     ({'model': 'joint', 'joint.initial_velocity': 60.0}, r'velocity limit \+-50 rad/s'),
+    # physical data outside their ranges, or too fast for the step
+    ({'arm.masses': [1e300, 0.8, 0.5]}, r'masses\[0\] \(link 1\) is 1e\+300 kg; it must be '
+                                        r'within \[0.001, 100000\] kg'),
+    ({'arm.link_lengths': [0.5, 1e6, 0.5]}, r'lengths\[1\] \(link 2\) is 1e\+06 m'),
+    ({'arm.friction': [0.0, 0.0, 1e3]}, r'dt \* rate = .* > 1'),
+    ({'model': 'joint', 'joint.beta': 1e300}, r'beta is 1e\+300 1/\(kg m\^2\); it must be within'),
+    ({'model': 'joint', 'joint.f_v': 20.0}, r'decays at 1401 1/s, and dt \* rate = 1.4 > 1'),
 ])
 def test_initial_states_and_limits_outside_their_bounds_fail_at_start_up(make_node, overrides,
                                                                          match):

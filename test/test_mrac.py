@@ -198,13 +198,18 @@ def test_set_gains_changes_next_command_not_estimates():
 
 
 def test_gain_bounds_and_torque_limit():
-    law = MracLaw({'k_bound': (0.01, 0.01, 0.01), 'torque_limit': 0.5})
+    law = MracLaw({'k_bound': (0.01, 0.01, 0.01), 'torque_limit': 0.45, 'f_max': 0.45,
+                   'phi': 0.0})
     res = None
     for k in range(2000):
         res = law.step(k * 1e-3, (2.0,), (0.0,), ref)
     assert all(abs(v) <= 0.01 for v in law.estimates.k)
-    # e = 2 rad above the model: v = -F_max pushes u below -0.5 N m.
-    assert res.saturated and res.command == (-0.5,) and res.signals['u_raw'] < -0.5
+    # e = 2 rad above the model: v = -F_max and the bounded gains push u below -0.45 N m.
+    assert res.saturated and res.command == (-0.45,) and res.signals['u_raw'] < -0.45
+    # A robust term larger than the actuator can give is refused with the bound.
+    with pytest.raises(ValueError, match=r'F_max \(3 N m\) exceeds the torque limit \(0.5 N m\).*'
+                                         r'use at most 0.5 N m'):
+        MracLaw({'torque_limit': 0.5})
 
 
 def test_signal_layout():

@@ -49,7 +49,7 @@ class MracGains:
     :param b: reference-model input gain (1/s^2), > 0.
     :param q: Lyapunov weight Q = [[q11, q12], [q12, q22]] as (q11, q12, q22), positive definite.
     :param gamma: adaptation gains (gamma0, gamma1, gamma2), > 0.
-    :param f_max: robust-term amplitude F_max (N m), >= 0.
+    :param f_max: robust-term amplitude F_max (N m), >= 0, at most ``torque_limit``.
     :param phi: boundary layer Phi of sat(ehat / Phi) (units of ehat), >= 0; 0 means sgn.
     :param adaptation: False holds the gains k at their current (initial) values.
     :param robust: False turns the robust term off (v = 0).
@@ -87,6 +87,11 @@ class MracGains:
         fix(self, 'k_bound', optional_vector('k_bound', self.k_bound, 3))
         if self.torque_limit is not None:
             fix(self, 'torque_limit', positive('torque_limit', self.torque_limit, 'N m'))
+            if self.f_max > self.torque_limit:
+                raise ValueError(
+                    f'F_max ({self.f_max:g} N m) exceeds the torque limit ({self.torque_limit:g} '
+                    f'N m): the robust term alone would drive the actuator into saturation; use '
+                    f'at most {self.torque_limit:g} N m')
 
 
 @dataclass(frozen=True)

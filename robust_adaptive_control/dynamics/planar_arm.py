@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from robust_adaptive_control.dynamics.ranges import ARM_RANGES
+from robust_adaptive_control.dynamics.ranges import check_ranges
 
 Array = NDArray[np.float64]
 
@@ -83,6 +85,7 @@ class PlanarArmParams:
                 raise ValueError(
                     f'joint {i + 1} viscous friction must be non-negative '
                     f'(got {self.friction[i]} N m s/rad)')
+        check_ranges({name: getattr(self, name) for name in ARM_RANGES}, ARM_RANGES, 'link')
         if all(self.passive):
             raise ValueError('at least one joint must be active (all joints are marked passive)')
         if self.passive[-1] and n >= 2:

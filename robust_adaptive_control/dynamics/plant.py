@@ -20,6 +20,9 @@ from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
 from robust_adaptive_control.dynamics.integrate import rk4_step
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.dynamics.resolution import check_resolution
+from robust_adaptive_control.dynamics.resolution import fastest_arm_rate
+from robust_adaptive_control.dynamics.resolution import fastest_joint_rate
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 
 
@@ -62,6 +65,7 @@ class ArmPlant:
                  disturbance: PiecewiseConstantDisturbance | None = None) -> None:
         self.params = params
         self.dt = _check_dt(dt)
+        check_resolution(fastest_arm_rate(params), self.dt, 'the arm with this friction')
         n = params.n
         if disturbance is not None and disturbance.n != n:
             raise ValueError(
@@ -164,6 +168,8 @@ class JointPlant:
                  disturbance: PiecewiseConstantDisturbance | None = None) -> None:
         self.params = params
         self.dt = _check_dt(dt)
+        check_resolution(fastest_joint_rate(params), self.dt,
+                         'the joint with this damping (alpha1 + beta f_v) and stiffness (alpha0)')
         if disturbance is not None and disturbance.n != 1:
             raise ValueError(f'the joint takes a 1-channel disturbance (got {disturbance.n})')
         self.disturbance = disturbance

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 from dataclasses import replace
 import math
 
+from robust_adaptive_control.dynamics.ranges import check_ranges
+from robust_adaptive_control.dynamics.ranges import JOINT_RANGES
+
 
 @dataclass(frozen=True)
 class SpaceJointParams:
@@ -42,6 +45,7 @@ class SpaceJointParams:
         for name in ('alpha0', 'alpha1', 'f_v', 'f_c'):
             if getattr(self, name) < 0.0:
                 raise ValueError(f'{name} must be non-negative (got {getattr(self, name)})')
+        check_ranges({name: getattr(self, name) for name in JOINT_RANGES}, JOINT_RANGES, 'joint')
 
     def scaled(self, alpha_friction: float, beta: float) -> SpaceJointParams:
         """Copy with alpha0, alpha1, f_v, f_c scaled by one factor and beta by another."""

@@ -121,14 +121,14 @@ TABLE = [
               read_only=True),
     ParamSpec('arm.torque_limit', [50.0, 50.0], 'arm: saturation |tau| <= limit per actuated '
               'joint, in joint order (N m)', constraints='one value > 0 per actuated joint'),
-    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths), 'arm: link lengths l_i (m)',
+    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths), 'arm: link lengths l_i (m), in [0.001, 100]',
               read_only=True),
     ParamSpec('arm.com', list(_NOMINAL.com), 'arm: distances joint i to centre of mass of link '
               'i, lc_i (m)', read_only=True),
-    ParamSpec('arm.masses', list(_NOMINAL.masses), 'arm: nominal link masses mhat_i (kg)',
+    ParamSpec('arm.masses', list(_NOMINAL.masses), 'arm: nominal link masses mhat_i (kg), in [0.001, 1e5]',
               read_only=True),
     ParamSpec('arm.inertias', list(_NOMINAL.inertias), 'arm: nominal link inertias about the '
-              'centre of mass Ihat_i (kg m^2)', read_only=True),
+              'centre of mass Ihat_i (kg m^2), in [1e-10, 1e8]', read_only=True),
     ParamSpec('arm.passive_joints', list(_NOMINAL.passive), 'arm: passive (free-swinging, '
               'unactuated) joints: a bool mask with one value per joint, or a list of 1-based '
               'joint numbers (as the simulator reads it)', read_only=True, dynamic_typing=True),
@@ -161,7 +161,8 @@ TABLE = [
               constraints='2 values > 0'),
     ParamSpec('mrac.gamma', [1.5, 1.5, 1.5], 'mrac: adaptation gains gamma0, gamma1, gamma2 (-)',
               constraints='3 values > 0'),
-    ParamSpec('mrac.f_max', 3.0, 'mrac: robust-term amplitude F_max (N m), >= 0',
+    ParamSpec('mrac.f_max', 3.0, 'mrac: robust-term amplitude F_max (N m), >= 0 and at '
+              'most joint.torque_limit',
               range=(0.0, 1e6)),
     ParamSpec('mrac.phi', 0.3, 'mrac: boundary layer Phi of sat(ehat / Phi) (rad/s), >= 0; 0 '
               'means sgn', range=(0.0, 1e6)),

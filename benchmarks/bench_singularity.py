@@ -1,5 +1,5 @@
 """
-Time the singularity map of spec 1.5 (uncached, disk-cached, memory-cached) and the planners.
+Time the singularity map of theory 1.5 (uncached, disk-cached, memory-cached) and the planners.
 
 Run: ``.venv/bin/python benchmarks/bench_singularity.py [--repeats 5] [--json]``. The disk cache
 goes to a temporary folder (``RAC_CACHE_DIR``), so the user's cache is neither used nor touched.

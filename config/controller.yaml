@@ -25,7 +25,7 @@
       joint_names: [joint1, joint2, joint3]
       # Saturation per actuated joint, in joint order (N m), each > 0.
       torque_limit: [50.0, 50.0]
-      # Nominal (controller-side) arm data of spec 4.1 (read-only).
+      # Nominal (controller-side) arm data of theory 4.1 (read-only).
       link_lengths: [0.5, 0.5, 0.5]                              # m
       com: [0.25, 0.25, 0.25]                                    # m, joint i to centre of mass
       masses: [1.2, 0.64, 0.6]                                   # kg
@@ -60,7 +60,7 @@
       adaptation: true          # false holds the gains k
       robust: true              # false: v = 0
 
-    failover:                 # law failover: actuator failures (issue 7; all read-only but brake_gain)
+    failover:                 # law failover: actuator failures (all read-only but brake_gain)
       detect_from_effort: true  # declare failures from command vs applied effort (joint_states)
       use_status: true          # take failed_joints of simulator/status as a notification
       detector:

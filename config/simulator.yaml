@@ -94,7 +94,7 @@
     wait_for_subscribers: 0
     # Wall time between that condition and the start (s), 0.0 .. 60.0. Read-only.
     subscriber_settle_time: 1.0
-    # --- actuator failure (issue 7; arm only) ---
+    # --- actuator failure (arm only) ---
     # Joint whose actuator (and brake) fails at failure.time: from then on it gets no torque and
     # swings freely. '' schedules none. Re-armed at each ~/reset (which restores every actuator).
     # Services ~/fail_joint/<name> and ~/restore_joint/<name> (std_srvs/Trigger) do it by hand.

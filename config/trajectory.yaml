@@ -17,11 +17,11 @@
     start_time: -1.0             # (ro) s on the node clock (sim time); < 0: now + start_delay
     sine:
       amplitude: 1.0             # rad, A of r = A sin(omega t)
-      omega: 0.15707963267948966 # rad/s, > 0 (0.05 pi, spec 4.2)
+      omega: 0.15707963267948966 # rad/s, > 0 (0.05 pi, theory 4.2)
       max_rate: 4.0              # rad/s, largest peak rate |A| omega; a faster sine is refused
       max_acceleration: 16.0     # rad/s^2, largest peak acceleration |A| omega^2
     eps_d: 0.01                  # (ro) SI units of D_a D_a^T, singularity threshold
-    arm:                         # (ro) the planner's nominal arm (spec 4.1, pattern 'default')
+    arm:                         # (ro) the planner's nominal arm (theory 4.1, pattern 'default')
       link_lengths: [0.5, 0.5, 0.5]                                  # m
       com: [0.25, 0.25, 0.25]                                        # m
       masses: [1.2, 0.64, 0.6]                                       # kg

@@ -51,7 +51,7 @@ class DemoScenario:
     :param reference: trajectory mode, ``circle`` (tip circle) or ``sine`` (MRAC input).
     :param headless: the :mod:`robust_adaptive_control.scenarios` name of the same run.
     :param duration: default length of the reference (s): one 5 s lap, or the 150 s of
-        spec 4.2.
+        theory 4.2.
     :param extra: further parameters per node, on top of those of :func:`node_parameters`
         (the actuator-failure scenarios: a fully actuated arm and the failure schedule).
     :param description: one line for ``--help`` and the README.

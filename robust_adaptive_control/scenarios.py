@@ -1,13 +1,13 @@
 """
-Headless closed-loop scenarios of CONTROL_SPEC.md section 3.1, as data, and their runner.
+Headless closed-loop scenarios of docs/theory.md section 3.1, as data, and their runner.
 
 Each :class:`Scenario` fixes the model, the law, the real and nominal data, the gains, the
 reference, the duration and the disturbance. :func:`run_scenario` closes the loop of
 :mod:`.dynamics.plant` (RK4, held command and disturbance) around a law from
-:func:`.control.registry.make_law` at the fixed step dt, in the order of spec 3 (sample the state
+:func:`.control.registry.make_law` at the fixed step dt, in the order of theory 3 (sample the state
 at t_k, compute the command, update the estimates, step the plant), into preallocated arrays.
 
-A scenario with a :class:`JointFailure` (issue 7) runs the :class:`.FailoverLaw` on a fully
+A scenario with a :class:`JointFailure` runs the :class:`.FailoverLaw` on a fully
 actuated arm: the plant's actuator fails at the given step, the law is notified at once or
 detects it from the applied efforts, and the reference follows the planner's decision for the
 remaining path from the switch on. Its log adds the failure and switch events.
@@ -45,13 +45,13 @@ from robust_adaptive_control.planning.sine import SineParams
 
 Array = NDArray[np.float64]
 
-ARM_DURATION = 5.0  # s, spec 4.1
-JOINT_DURATION = 150.0  # s, spec 4.2
-ARM_D_MAX = 0.1  # N m, spec 4.1 robustness runs
-JOINT_D_MAX = 0.2  # N m, spec 4.2 robustness runs
-INITIAL_OFFSET = (0.05, -0.05)  # m, initial tip error of spec 1.6
+ARM_DURATION = 5.0  # s, theory 4.1
+JOINT_DURATION = 150.0  # s, theory 4.2
+ARM_D_MAX = 0.1  # N m, theory 4.1 robustness runs
+JOINT_D_MAX = 0.2  # N m, theory 4.2 robustness runs
+INITIAL_OFFSET = (0.05, -0.05)  # m, initial tip error of theory 1.6
 MISMATCH_PATTERNS = ('alt', 'reverse', 'all_up', 'all_down', 'passive')
-FAILURE_TIME = 2.5  # s: mid-circle (issue 7)
+FAILURE_TIME = 2.5  # s: mid-circle
 FAILURE_TORQUE_LIMIT = 10.0  # N m per actuated joint in the failure scenarios
 BRAKE_DURATION = 10.0  # s: the joint-2 failure run, long enough to watch the arm come to rest
 
@@ -59,7 +59,7 @@ BRAKE_DURATION = 10.0  # s: the joint-2 failure run, long enough to watch the ar
 @dataclass(frozen=True)
 class JointFailure:
     """
-    An actuator failure during a run (issue 7).
+    An actuator failure during a run.
 
     :param joint: the joint whose actuator (and brake) fails, 0-based.
     :param time: failure time (s); the plant applies no torque to the joint from the step at
@@ -84,7 +84,7 @@ class Scenario:
     """
     One headless closed-loop run.
 
-    :param name: stable scenario name (spec 3.1).
+    :param name: stable scenario name (theory 3.1).
     :param model: ``'arm'`` or ``'joint'``.
     :param law: ``'cartesian'``, ``'mrac'`` or ``'pd'`` (see :func:`.make_law`).
     :param real: the plant's data (:class:`PlanarArmParams` or :class:`SpaceJointParams`).
@@ -95,8 +95,8 @@ class Scenario:
     :param d_max: disturbance bound per joint (N m); 0 for none.
     :param seed: disturbance seed.
     :param dt: control and integration step (s).
-    :param q3_0: initial passive angle of the arm (rad), spec 1.6.
-    :param initial_offset: initial tip offset from p_d(0) (m), spec 1.6.
+    :param q3_0: initial passive angle of the arm (rad), theory 1.6.
+    :param initial_offset: initial tip offset from p_d(0) (m), theory 1.6.
     :param description: one line for listings.
     :param failure: an actuator failure (law ``'failover'``), or None.
     """
@@ -183,7 +183,7 @@ def _joint(name: str, description: str, law: str = 'mrac', gains: Any = None,
 
 def _arm_scenarios() -> list[Scenario]:
     out = [
-        _arm('arm_default', 'Cartesian law, nominal data of spec 4.1, no disturbance'),
+        _arm('arm_default', 'Cartesian law, nominal data of theory 4.1, no disturbance'),
         _arm('arm_robust_off', 'ablation: robust term off (dv = 0, theta_hat frozen)',
              gains=CartesianGains(robust=False)),
         _arm('arm_disturbance', f'disturbance d_max = {ARM_D_MAX} N m on all joints',
@@ -228,7 +228,7 @@ def _failure_scenarios() -> list[Scenario]:
 def _joint_scenarios() -> list[Scenario]:
     up, down = (1.3, 0.7), (0.7, 1.3)
     return [
-        _joint('mrac_default', 'robust MRAC, data of spec 4.2'),
+        _joint('mrac_default', 'robust MRAC, data of theory 4.2'),
         _joint('mrac_adaptation_off', 'ablation: gains held at k(0) = 0 (u = v)',
                gains=MracGains(adaptation=False)),
         _joint('mrac_robust_off', 'ablation: robust term off (v = 0)',
@@ -272,7 +272,7 @@ def build_reference(scenario: Scenario) -> Reference:
 
 
 def initial_state(scenario: Scenario) -> tuple[float, ...]:
-    """Return the initial joint angles (rad): IK of spec 1.6 (arm), 0 (joint)."""
+    """Return the initial joint angles (rad): IK of theory 1.6 (arm), 0 (joint)."""
     if scenario.model == 'joint':
         return (0.0,)
     (px, py), _, _ = circle_reference(scenario.reference, 0.0)

@@ -75,7 +75,7 @@ def test_json_of_a_joint_bag_equals_the_headless_metrics(capsys, bags, runs):
     e = np.abs(run.signals['e'])
     assert got['error_rms_after_1.5s'] == metrics.rms_after(run.t, e, 1.5)
     assert got['error_max_after_1.5s'] == metrics.max_after(run.t, e, 1.5)
-    assert 'error_rms_after_20s' in got  # the spec keys stay, None for a 3 s run
+    assert 'error_rms_after_20s' in got  # the theory 3.1 keys stay, None for a 3 s run
     assert 'det_min' not in got
 
 
@@ -194,7 +194,7 @@ def test_subprocess_prints_no_traceback(bags, tmp_path):
     assert json.loads(result.stdout)['copy']['model'] == 'arm'
 
 
-# ---------------------------------------------------------------- actuator failure (issue 7)
+# ---------------------------------------------------------------- actuator failure
 
 
 @pytest.fixture(scope='module')

@@ -148,7 +148,7 @@ def test_without_controller_state_the_error_comes_from_the_reference(short_arm_r
 def test_joint_without_controller_state_runs_the_reference_model(tmp_path):
     run = run_scenario('mrac_default', duration=2.0)
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'joint', run, controller_state=False))
-    # thm from the spec 2.1 model driven by the recorded r(t): the law's own model output.
+    # thm from the theory 2.1 model driven by the recorded r(t): the law's own model output.
     assert_allclose(log.signals['thm'], run.signals['thm'], rtol=0, atol=1e-9)
     assert_allclose(log.signals['e'], run.signals['e'], rtol=0, atol=1e-9)
     assert bag_log.bag_metrics(log)['gains_final'] is None
@@ -320,7 +320,7 @@ def test_cdr_reader_reads_the_float64_array_and_refuses_other_encodings():
         bag_log.CdrReader(b'\x00\x03\x00\x00')
 
 
-# ---------------------------------------------------------------- actuator failure (issue 7)
+# ---------------------------------------------------------------- actuator failure
 
 FAILURE_TIME = 2.5  # s, the arm_failure_* scenarios
 

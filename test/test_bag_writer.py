@@ -2,7 +2,7 @@
 Tests of recording.bag_writer: bags with real CDR bytes, read back by readers we did not write.
 
 Oracles: ``mcap`` + ``mcap_ros2.decoder.DecoderFactory`` and ``rosbags.highlevel.AnyReader``
-(STYLE.md 4.7), and the rosbag2 metadata layout of RECORDING_NOTES.md section 3.
+and the rosbag2 metadata layout (docs/recording.md).
 """
 
 import os
@@ -277,7 +277,7 @@ def test_chunk_indexes_stay_on_disk_and_the_summary_indexes_every_chunk(tmp_path
         summary = reader.get_summary()
         assert len(summary.chunk_indexes) == 40 == summary.statistics.chunk_count
         assert sum(1 for _ in reader.iter_messages()) == 40 * 11 * 30
-    assert message_counts(bag) == {name: 40 * 30 for name in TOPICS_11}
+    assert message_counts(bag) == dict.fromkeys(TOPICS_11, 40 * 30)
     # and no temporary file is left in the bag folder
     assert sorted(p.name for p in bag.iterdir()) == ['bag_0.mcap', 'metadata.yaml']
 

@@ -1,4 +1,4 @@
-"""Tests of the acceptance bands (spec section 5) on synthetic metrics, and of their table."""
+"""Tests of the acceptance bands (theory 5) on synthetic metrics, and of their table."""
 
 import copy
 import json
@@ -102,7 +102,7 @@ def test_band_rejects_a_bad_metric_expression():
 
 
 def test_band_text_forms():
-    absolute = Band('arm_default', 'max(torque_peak)', '<', 10.0, 'spec 5')
+    absolute = Band('arm_default', 'max(torque_peak)', '<', 10.0, 'theory 5')
     ratio = Band('mrac_sgn', 'error_rms_after_20s', 'in', (0.5, 1.5), 'ours', 'mrac_default',
                  'error_rms_after_20s')
     assert absolute.condition == '< 10'

@@ -1,4 +1,4 @@
-"""Robust adaptive Cartesian law (CONTROL_SPEC.md 1.4; section 6 identities 6 and 8)."""
+"""Robust adaptive Cartesian law (docs/theory.md section 1.4; section 6 identities 6 and 8)."""
 
 from dataclasses import replace
 import math
@@ -77,7 +77,7 @@ def test_condition_number_along_the_default_run_is_small():
 
 
 def test_law_matches_hand_computation():
-    # Spec 1.4 term by term with the numpy model functions.
+    # Theory 1.4 term by term with the numpy model functions.
     rng = np.random.default_rng(8)
     q, qd = rng.uniform(-1, 1, 3) + np.array([0, 1.5, 0]), rng.uniform(-1, 1, 3)
     theta = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
@@ -104,7 +104,7 @@ def test_law_matches_hand_computation():
 
 
 def test_identity_6_exact_model_gives_exponential_filtered_error():
-    # Spec 6.6: Mhat = M, d = 0, robust term off => s' = -K s, per axis s(t) = s(0) exp(-k t).
+    # Theory 6.6: Mhat = M, d = 0, robust term off => s' = -K s, per axis s(t) = s(0) exp(-k t).
     for k in ((10.0, 10.0), (5.0, 20.0)):
         scenario = replace(get_scenario('arm_default'), nominal=REAL,
                            gains=CartesianGains(robust=False, k=k))

@@ -1,4 +1,4 @@
-"""Tests of planning.circle: quintic-timed circle (spec 1.6), path samples, smooth switching."""
+"""Tests of planning.circle: quintic-timed circle (theory 1.6), path samples, smooth switching."""
 
 import math
 

@@ -5,7 +5,7 @@ The nodes run on one EventsExecutor (about 2500 lockstep steps per second here),
 default circle (5 s) takes about 2 s and the first reference period of the MRAC run (40 s)
 about 16 s. The reference comes from a test streamer that publishes like the trajectory node,
 and once from the trajectory node itself. The node-level run must meet the acceptance bands of
-CONTROL_SPEC.md section 5 and agree with the headless core run (``scenarios.run_scenario``) of
+docs/theory.md section 5 and agree with the headless core run (``scenarios.run_scenario``) of
 the same scenario to 1e-6 in every logged state: the reference crosses DDS as 10 ms samples and
 is rebuilt by quintic Hermite interpolation, exact to round-off for these references.
 """
@@ -154,7 +154,7 @@ def test_arm_default_circle_meets_the_bands_and_matches_the_core(rclpy_context):
     assert probe.windows > 90  # the reference came as about 100 overlapping windows
     t, q, qd, effort, signals = arrays(probe, steps)
     assert_agrees_with_headless('arm_default', steps, q, qd, effort, signals)
-    # Acceptance bands of CONTROL_SPEC.md section 5 (arm, default run), from the node run.
+    # Acceptance bands of docs/theory.md section 5 (arm, default run), from the node run.
     error = np.hypot(signals['e_x'], signals['e_y'])
     real = default_arm()
     det = np.array([abs(np.linalg.det(d @ d.T)) for d in

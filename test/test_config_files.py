@@ -1,5 +1,5 @@
 """
-Every YAML in config/ loads into its node (STYLE.md 3.3 and 4.3), found by file name.
+Every YAML in config/ loads into its node , found by file name.
 
 ``config/<node>.yaml`` belongs to ``robust_adaptive_control.nodes.<node>_node.<Node>Node``
 (``foo_bar`` -> ``FooBarNode``); a file without such a node fails. Each file is loaded with
@@ -67,7 +67,7 @@ def flatten(tree, prefix=''):
 def file_parameters(path):
     data = yaml.safe_load(path.read_text())
     assert isinstance(data, dict) and list(data) == ['/**'], (
-        f'{path.name}: every key must sit under /**: (STYLE.md 3.3)')
+        f'{path.name}: every key must sit under /**:')
     assert list(data['/**']) == ['ros__parameters'], f'{path.name}: /**: needs ros__parameters:'
     return flatten(data['/**']['ros__parameters'])
 
@@ -106,4 +106,4 @@ def test_config_file_loads_into_its_node(path, make_node, tmp_path, monkeypatch)
             assert got == plain(value), f'{path.name}: {name} is {got!r}, the file says {value!r}'
     built_in = set(declared(make_node(Node, 'bare_node')))
     missing = sorted(set(declared(node)) - built_in - set(expected))
-    assert not missing, f'{path.name} lacks declared parameters {missing} (STYLE.md 3.3)'
+    assert not missing, f'{path.name} lacks declared parameters {missing}'

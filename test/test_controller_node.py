@@ -488,7 +488,7 @@ def test_module_entry_point_refuses_bad_parameters():
     assert 'could not start' in output
 
 
-# ---- law failover: actuator failures (issue 7) -------------------------------------------------
+# ---- law failover: actuator failures -------------------------------------------------
 
 FULL = {'law': 'failover', 'arm__passive_joints': [False, False, False],
         'arm__torque_limit': [10.0, 10.0, 10.0]}

@@ -1,5 +1,5 @@
 """
-End-to-end tests of the demo (issue 6): the nodes over DDS, stopped at the end, the bag analysed.
+End-to-end tests of the demo: the nodes over DDS, stopped at the end, the bag analysed.
 
 Each run is the ``demo`` command itself, in a subprocess, on this test run's ROS domain: four
 node processes in lockstep (deterministic), for a short scenario of each law: the 5 s circle
@@ -7,7 +7,7 @@ with the Cartesian law and with the PD baseline (arm), and the first 25 s of the
 MRAC and with the PD baseline (joint; the full 150 s takes about 2 minutes in lockstep over DDS,
 about 1300 steps per second here). From the bag each run recorded:
 
-- the metrics meet the acceptance bands of CONTROL_SPEC.md section 5 (analysis/bands.py): all
+- the metrics meet the acceptance bands of docs/theory.md section 5 (analysis/bands.py): all
   bands of ``arm_default`` and the PD-against-adaptive ratio of ``arm_pd``; for the 25 s MRAC
   window the bands that the window decides (model amplitudes, input peak, the error peak of
   about 0.29 rad near t = 24 s and its time, bounded gains; not the RMS over t >= 20 s, the
@@ -303,7 +303,7 @@ def test_arm_runs_meet_the_acceptance_bands(runs):
 def test_mrac_window_meets_its_acceptance_bands(runs):
     rows = [row for row in BANDS['mrac_default'] if row[0] in MRAC_WINDOW_BANDS]
     assert len(rows) == len(MRAC_WINDOW_BANDS)
-    # The PD baseline: the same reference model, and a bounded input (spec 5: below 2 N m).
+    # The PD baseline: the same reference model, and a bounded input (theory 5: below 2 N m).
     pd_rows = [row for row in rows if row[0].startswith('model_')]
     pd_rows += [row for row in BANDS['mrac_disturbance'] if row[0] == 'input_peak']
     bands = ([Band('mrac_default', *row) for row in rows]
@@ -351,7 +351,7 @@ def test_default_realtime_run(runs):
     counts = record['simulator_counts']
     # Realtime: steps follow the wall clock; the run covers the 2.5 s of simulation time.
     assert counts['steps'] >= 2500 and record['control_steps'] > 0
-    # Tracking in realtime: the tip within the 1 cm band of spec 5 over [2, 2.5] s (the
+    # Tracking in realtime: the tip within the 1 cm band of theory 5 over [2, 2.5] s (the
     # headless run of the same 2.5 s gives 0.16 mm; the full-length bands are checked
     # by the loaded run below and by every default demo).
     assert record['error_rms_after_2s'] < 0.01, record['error_rms_after_2s']
@@ -538,11 +538,11 @@ def test_exit_descriptions():
     assert demo.describe_exit(-signal.SIGKILL) == 'killed by SIGKILL'
 
 
-# ---- actuator failures (issue 7) -------------------------------------------------------------
+# ---- actuator failures -------------------------------------------------------------
 
 FAILURE_TIME = 2.5  # s: both failure scenarios (launch_common.FAILURE_TIME)
 # Stated in the README: after a joint-3 failure the tip error stays below 5 mm and is back below
-# the 1 cm band of spec 5 within 0.1 s of the switch (measured: 3.4 mm, never left the band).
+# the 1 cm band of theory 5 within 0.1 s of the switch (measured: 3.4 mm, never left the band).
 FAILURE_ERROR_BOUND = 0.005  # m
 FAILURE_RECOVERY = 0.1  # s after the switch
 # Notified through the simulator status: the switch comes with the state of the failure step, or

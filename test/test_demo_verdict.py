@@ -34,7 +34,7 @@ OLD_SUMMARY = ('final counts: steps=5750 joint_states=5751 /clock=576 end_effect
 
 
 def band(metric, op, limits, value, passed=None):
-    b = Band('arm_default', metric, op, limits, 'spec 5')
+    b = Band('arm_default', metric, op, limits, 'theory 5')
     if passed is None:
         passed = value is not None and (limits[0] <= value <= limits[1] if op == 'in' else
                                         {'<': value < limits, '<=': value <= limits,

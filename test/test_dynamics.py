@@ -1,4 +1,4 @@
-"""Derivation checks of the arm and joint dynamics (CONTROL_SPEC.md section 6, identities 1-5)."""
+"""Derivation checks of the arm and joint dynamics (docs/theory.md section 6, identities 1-5)."""
 
 import math
 
@@ -51,7 +51,7 @@ def christoffel_h(params: pa.PlanarArmParams, q: np.ndarray, qd: np.ndarray) -> 
 
 
 def closed_form_h(params: pa.PlanarArmParams, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Evaluate the n = 3 closed form of spec 1.1, written out again from the spec text."""
+    """Evaluate the n = 3 closed form of theory 1.1, written out again from docs/theory.md."""
     (l1, l2, _), (_, lc2, lc3), (_, m2, m3) = params.lengths, params.com, params.masses
     a, b, cc = m3 * l1 * lc3, (m2 * lc2 + m3 * l2) * l1, m3 * l2 * lc3
     s2, s3, s23 = math.sin(q[1]), math.sin(q[2]), math.sin(q[1] + q[2])
@@ -164,7 +164,7 @@ def test_decoupling_singular_exactly_on_q2_zero_or_pi():
 
 @pytest.mark.parametrize('params', ARMS)
 def test_task_acceleration_identity(params):
-    # Spec 6.5: with zero passive torque, J q'' + J' q' = D_a tau_a + b.
+    # Theory 6.5: with zero passive torque, J q'' + J' q' = D_a tau_a + b.
     rng = np.random.default_rng(4)
     for _ in range(20):
         q = rng.uniform(-math.pi, math.pi, params.n)
@@ -239,7 +239,7 @@ def test_command_length_checked():
 
 
 def test_passive_joint_moves_only_through_coupling():
-    # Spec 1.3: from rest, the passive joint is driven only through M_pa q_a''; with a torque
+    # Theory 1.3: from rest, the passive joint is driven only through M_pa q_a''; with a torque
     # on joint 1 only, q3'' = -(M_31 q1'' + M_32 q2'') / M_33 at t = 0.
     params = pa.default_arm()
     q = np.array([0.2, 1.0, 0.5])

@@ -26,7 +26,7 @@ from robust_adaptive_control.scenarios import get_scenario
 
 FULL = (False, False, False)
 ACTUATED = (0, 1, 2)
-Q0 = (-2.58014, 2.10548, 1.57080)  # spec 1.6 initial configuration
+Q0 = (-2.58014, 2.10548, 1.57080)  # theory 1.6 initial configuration
 QD0 = (0.3, -0.2, 0.5)
 THETA = (0.1, 0.2, 0.3, 0.4, 0.5)
 

@@ -34,7 +34,7 @@ OFFSET = CircleParams(center=(0.15, 0.0), radius=0.345)
 
 @pytest.fixture(scope='module')
 def nominal():
-    """Give the planner's data with all three joints actuated (the design of issue 7)."""
+    """Give the planner's data with all three joints actuated (the failure runs' design)."""
     return nominal_arm('default').with_passive(FULL)
 
 

@@ -1,5 +1,5 @@
 """
-Lockstep failure runs of issue 7 at the core level (one command per state, plant efforts fed back).
+Lockstep failure runs at the core level (one command per state, plant efforts fed back).
 
 Measured with the defaults (dt = 1 ms, torque limit 10 N m, detector 0.02 N m + 5 %, min effort
 0.05 N m, 3 confirmations): joint 3 fails at t = 2.5 s mid-circle; it carried only 0.020 N m then,

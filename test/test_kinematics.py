@@ -1,4 +1,4 @@
-"""Tests of planning.kinematics: the 3-link IK of spec 1.6 and the batch forward kinematics."""
+"""Tests of planning.kinematics: the 3-link IK of theory 1.6 and the batch forward kinematics."""
 
 import math
 
@@ -24,7 +24,7 @@ unfolded = st.floats(-3.0, 3.0, allow_nan=False, allow_infinity=False)
 
 
 def test_initial_configuration_matches_spec():
-    # p0 = p_d(0) + (0.05, -0.05) = (0.2, 0) + (0.05, -0.05) (spec 1.6).
+    # p0 = p_d(0) + (0.05, -0.05) = (0.2, 0) + (0.05, -0.05) (theory 1.6).
     p0 = (0.25, -0.05)
     q0 = initial_configuration(ARM, p0)
     assert_allclose(q0, (-2.58014, 2.10548, 1.57080), atol=1e-5)

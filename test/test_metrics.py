@@ -1,4 +1,4 @@
-"""Metrics of CONTROL_SPEC.md section 3.1 on arrays with hand-computed values."""
+"""Metrics of docs/theory.md section 3.1 on arrays with hand-computed values."""
 
 import json
 import math

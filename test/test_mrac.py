@@ -1,4 +1,4 @@
-"""Robust MRAC of the single joint (CONTROL_SPEC.md 2.2-2.3; section 6 identity 7)."""
+"""Robust MRAC of the single joint (docs/theory.md section 2.2-2.3; section 6 identity 7)."""
 
 import math
 
@@ -37,7 +37,7 @@ def test_lyapunov_equation_holds(a0, a1, q):
     assert_allclose(a.T @ p + p @ a + q_mat, 0.0, atol=1e-12 * np.abs(p).max())
     np.linalg.cholesky(p)
     if q[1] == 0.0:
-        # Closed form for diagonal Q (spec 2.2): p2 = q11/(2 a0), p3 = (q22 + 2 p2)/(2 a1).
+        # Closed form for diagonal Q (theory 2.2): p2 = q11/(2 a0), p3 = (q22 + 2 p2)/(2 a1).
         p2 = q[0] / (2.0 * a0)
         p3 = (q[2] + 2.0 * p2) / (2.0 * a1)
         assert_allclose(p, [[a0 * p3 + a1 * p2, p2], [p2, p3]], rtol=1e-12)
@@ -51,7 +51,7 @@ def test_default_p_and_ehat():
 
 
 def test_ideal_gains_make_plant_equal_model_within_rk4_stages():
-    # Spec 6.7: u = k* . omega + f(th') recomputed in every RK4 stage from the stage's state
+    # Theory 6.7: u = k* . omega + f(th') recomputed in every RK4 stage from the stage's state
     # and r(t_stage) turns the plant into the reference model, so one RK4 of the joined state
     # (th, th', thm, thm') keeps th = thm to round-off.
     plant = SpaceJointParams()
@@ -79,7 +79,7 @@ def test_ideal_gains_make_plant_equal_model_within_rk4_stages():
 
 
 def test_ideal_gains_held_on_friction_free_plant():
-    # Spec 6.7, held-input protocol of spec 3: not exact, but within 1e-4 without friction.
+    # Theory 6.7, held-input protocol of theory 3: not exact, but within 1e-4 without friction.
     params = SpaceJointParams(f_v=0.0, f_c=0.0)
     k = ideal_gains(params, 50.0, 30.0, 150.0)
     model = ReferenceModel(50.0, 30.0, 150.0, 1e-3)
@@ -112,7 +112,7 @@ def test_reference_model_matches_accurate_solution():
             got.append((thm, thmd))
         model.advance(t, ref(t)[0], ref)
     assert_allclose(np.array(got).T, exact, atol=1e-9)
-    # Amplitude of the steady response: |b / (a0 - w^2 + i a1 w)| = 2.99 rad (spec 5).
+    # Amplitude of the steady response: |b / (a0 - w^2 + i a1 w)| = 2.99 rad (theory 5).
     w = SINE.omega
     assert abs(150.0 / complex(50.0 - w * w, 30.0 * w)) == pytest.approx(2.99, abs=0.01)
 

@@ -1,4 +1,4 @@
-"""PD baselines of CONTROL_SPEC.md section 3.1."""
+"""PD baselines of docs/theory.md section 3.1."""
 
 import math
 

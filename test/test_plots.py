@@ -68,7 +68,7 @@ def test_comparison_figures(bags, tmp_path):
 
 
 def test_nonsingular_radius_comes_from_the_nominal_map(bags):
-    # Spec 1.5: 0.490 m from the nominal data of the default pattern.
+    # Theory 1.5: 0.490 m from the nominal data of the default pattern.
     assert plots.nonsingular_radius(read_bag_log(bags['arm'])) == pytest.approx(0.49)
     assert plots.nonsingular_radius(read_bag_log(bags['joint'])) is None
 

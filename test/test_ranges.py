@@ -25,8 +25,8 @@ def test_each_arm_datum_is_refused_just_outside_its_range_and_accepted_at_its_en
         replace(arm, **kw)
     refused = values[:]
     refused[1] = high * 1.01
-    with pytest.raises(ValueError, match=re.escape(f'{name}[1] (link 2) is {high * 1.01:g} {unit}; '
-                                                   f'it must be within [{low:g}, {high:g}]')):
+    reason = f'{name}[1] (link 2) is {high * 1.01:g} {unit}; it must be within [{low:g}, {high:g}]'
+    with pytest.raises(ValueError, match=re.escape(reason)):
         replace(arm, **{name: tuple(refused)})
 
 

@@ -36,6 +36,6 @@ def test_linked_files_exist():
     for line in README.splitlines():
         for part in line.split('](')[1:]:
             target = part.split(')')[0]
-            if target.startswith(('http', '#', '../shared')) or ' ' in target:
+            if target.startswith(('http', '#')) or ' ' in target:
                 continue
             assert (ROOT / target).exists(), f'README links to missing {target}'

@@ -80,7 +80,7 @@ class Probe:
 
 
 def settle(executor, seconds: float) -> None:
-    """Spin for a while: the first messages right after matching can be lost (ENVIRONMENT.md)."""
+    """Spin for a while: the first messages right after matching can be lost (measured here)."""
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.01)

@@ -47,7 +47,7 @@ class Listener:
     """
     Subscribes to the played topics and keeps what arrives, in order.
 
-    The test executor takes about 2000 messages/s (ENVIRONMENT.md), so the bags are played
+    The test executor takes about 2000 messages/s (measured here), so the bags are played
     slower than that: faster, a keep-last reader drops what it cannot take in time.
     """
 

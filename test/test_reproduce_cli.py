@@ -145,7 +145,7 @@ def test_module_entry_point_prints_help():
 
 @pytest.mark.slow
 def test_full_reproduction_passes_every_band(tmp_path, capsys):
-    """The key acceptance test: every scenario, every figure, every band of spec 5."""
+    """The key acceptance test: every scenario, every figure, every band of theory 5."""
     out = tmp_path / 'full'
     status = reproduce.main(['--output', str(out), '--jobs', '2'])
     captured = capsys.readouterr()

@@ -1,4 +1,4 @@
-"""Headless scenarios: data, log layout and every acceptance band of CONTROL_SPEC.md section 5."""
+"""Headless scenarios: data, log layout and every acceptance band of docs/theory.md section 5."""
 
 from dataclasses import replace
 from functools import cache
@@ -107,7 +107,7 @@ def test_joint_log_layout():
 @pytest.mark.parametrize('name', ['arm_disturbance', 'mrac_mismatch_up_dist'])
 def test_logged_state_and_command_are_the_ones_used(name):
     # Replaying the logged states through a fresh law gives the logged commands exactly: the
-    # row k holds the state sampled at t_k and the command computed from it (spec 3).
+    # row k holds the state sampled at t_k and the command computed from it (theory 3).
     log = run_scenario(name, duration=0.3)
     scenario = get_scenario(name)
     law, ref = build_law(scenario), build_reference(scenario)

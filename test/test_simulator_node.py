@@ -92,7 +92,7 @@ def run_lockstep(executor, spin, probe, steps):
 
 
 def test_default_initial_state_is_spec_1_6():
-    # Independent derivation of spec 1.6 for the default arm: p0 = (0.2, 0) + (0.05, -0.05).
+    # Independent derivation of theory 1.6 for the default arm: p0 = (0.2, 0) + (0.05, -0.05).
     l1 = l2 = l3 = 0.5
     px, py, q3 = 0.25, -0.05, pi / 2
     big_l = sqrt((l2 + l3 * cos(q3)) ** 2 + (l3 * sin(q3)) ** 2)
@@ -514,7 +514,7 @@ def test_config_file_lists_every_parameter_with_its_default():
         assert plain(in_file[name]) == plain(default), name
 
 
-# ---- actuator failures (issue 7) -------------------------------------------------------------
+# ---- actuator failures -------------------------------------------------------------
 
 FULLY_ACTUATED = {'mode': 'lockstep', 'arm.passive_joints': [False, False, False]}
 

@@ -1,4 +1,4 @@
-"""Tests of planning.sine: r = A sin(omega t) and its derivatives (spec 2.1, 4.2)."""
+"""Tests of planning.sine: r = A sin(omega t) and its derivatives (theory 2.1, 4.2)."""
 
 import math
 

@@ -1,8 +1,9 @@
 """
-Tests of planning.singularity: the dynamic-singularity map and path check of spec 1.5.
+Tests of planning.singularity: the dynamic-singularity map and path check of theory 1.5.
 
-Analytic anchors (spec 1.3): with joint 3 passive, det D_a = l1 l2 (1 - kappa) sin q2 / det Mbar_a,
-so the singular set is q2 in {0, pi} for every q3 whatever the link data (kappa != 1). With all
+Analytic anchors (theory 1.3): with joint 3 passive,
+det D_a = l1 l2 (1 - kappa) sin q2 / det Mbar_a, so the singular set is q2 in {0, pi} for every
+q3 whatever the link data (kappa != 1). With all
 joints active, D_a = J M^-1 loses rank only where J does: all links collinear.
 """
 

@@ -61,7 +61,7 @@ CONFIG = REPO / 'config' / 'trajectory.yaml'
 LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SIM = Parameter('use_sim_time', value=True)
-BAD_CENTER = [0.3, 0.0]  # with R = 0.2 m the circle reaches |p| = 0.5 m > 0.49 m (spec 1.5)
+BAD_CENTER = [0.3, 0.0]  # with R = 0.2 m the circle reaches |p| = 0.5 m > 0.49 m (theory 1.5)
 START0 = Parameter('start_time', value=0.0)
 # Issue 7: the arm fully actuated by design; a failure leaves another split.
 FULL = (False, False, False)
@@ -507,14 +507,14 @@ def test_controller_tracks_the_streamed_circle_in_lockstep(make_node, probe, spi
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         p, _, _ = circle_reference(CircleParams(), t)
         errors[t] = math.hypot(msg.point.x - p[0], msg.point.y - p[1])
-    # Spec 1.6: the arm starts 0.05 m off in x and -0.05 m in y, |e(0)| = 0.0707 m.
+    # Theory 1.6: the arm starts 0.05 m off in x and -0.05 m in y, |e(0)| = 0.0707 m.
     first = min(errors)
     assert first < 0.01 and errors[first] == pytest.approx(0.05 * math.sqrt(2.0), abs=2e-3)
     late = [e for t, e in errors.items() if t >= 0.6]
     assert late and max(late) < 0.01
 
 
-# ---------------------------------------------------------------- actuator failures (issue 7)
+# ---------------------------------------------------------------- actuator failures
 
 
 def _split_radius(passive):

@@ -24,9 +24,9 @@ Alignment rules (per step k, stamp t_k):
   at t_k (NaN outside its span).
 - tracking error: the recorded ``e_x, e_y`` (arm) or ``e`` (joint) where present, else
   computed: ``p - p_d`` with the forward kinematics of the arm data and the reference; for the
-  joint ``th - thm`` with the reference model of spec 2.1 driven by the recorded r(t).
+  joint ``th - thm`` with the reference model of theory 2.1 driven by the recorded r(t).
 - ``det_dadat``, ``det_dadat_nominal``, ``mismatch``: computed from the recorded q with the
-  given arm data (real, default spec 4.1) and nominal data (default pattern of spec 4.1).
+  given arm data (real, default theory 4.1) and nominal data (default pattern of theory 4.1).
 
 Messages come raw from :func:`~robust_adaptive_control.recording.bag_reader.iter_raw` and are
 parsed by :class:`CdrReader` (fixed layouts of the five topic types; several times faster than
@@ -90,8 +90,8 @@ ROLES = {
 """Topic role -> (name relative to the run's namespace, expected message type)."""
 MODELS = ('arm', 'joint')
 DEFAULT_AFTER = {'arm': (2.0,), 'joint': (20.0, 100.0)}
-"""Default start times (s) of the tracking-error windows (spec 3 / 3.1)."""
-REAL_SOURCE = 'default real data (spec 4.1)'
+"""Default start times (s) of the tracking-error windows (theory 3 / 3.1)."""
+REAL_SOURCE = 'default real data (theory 4.1)'
 THETA_NAMES = tuple(f'theta_hat_{i}' for i in range(5))
 GAIN_NAMES = ('k0', 'k1', 'k2')
 
@@ -539,7 +539,7 @@ def reference_at(buffer: ReferenceBuffer | None, t: Array, dimension: int) -> tu
 def reference_model_output(buffer: ReferenceBuffer | None, t: Array, dt: float,
                            gains: MracGains) -> tuple[Array, Array]:
     """
-    Output of the MRAC reference model (spec 2.1) driven by the recorded r(t), at the rows.
+    Output of the MRAC reference model (theory 2.1) driven by the recorded r(t), at the rows.
 
     :param buffer: merged ``reference`` windows of r (rad), or None.
     :param t: row times (s), shape (N,), increasing.
@@ -580,7 +580,7 @@ def decoupling_batch(params: PlanarArmParams, q: Array) -> Array:
 
 def mismatch_batch(real: PlanarArmParams, nominal: PlanarArmParams, q: Array) -> Array:
     """
-    ``||D_a Dhat_a^+ - I||`` (induced 2-norm) along a run, spec 3.1 ``mismatch_max``.
+    ``||D_a Dhat_a^+ - I||`` (induced 2-norm) along a run, theory 3.1 ``mismatch_max``.
 
     :param real: the plant's arm data.
     :param nominal: the controller's nominal data.
@@ -982,11 +982,11 @@ def read_bag_log(bag: str | os.PathLike, *, model: str | None = None,
     :param bag: bag folder or ``.mcap`` file.
     :param model: ``'arm'`` or ``'joint'``; None detects it from the joint count (1: joint).
     :param namespace: the nodes' namespace; None detects it (see :func:`topic_map`).
-    :param arm: the real arm data; default :func:`default_arm` (spec 4.1).
+    :param arm: the real arm data; default :func:`default_arm` (theory 4.1).
     :param arm_source: words naming where ``arm`` came from (for the report).
-    :param nominal_pattern: nominal model pattern of spec 4.1 (``NOMINAL_PATTERNS``).
+    :param nominal_pattern: nominal model pattern of theory 4.1 (``NOMINAL_PATTERNS``).
     :param mrac_gains: the reference model (a0, a1, b) used when a joint bag has no recorded
-        error; default spec 4.2.
+        error; default theory 4.2.
     :return: the :class:`BagLog`.
     :raises BagError: the bag cannot be read, is empty, lacks ``joint_states``, or its data do
         not fit the model (the message says which).
@@ -1114,12 +1114,12 @@ def _share(values: Array | None) -> float | None:
 
 def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, Any]:
     """
-    Metrics of a bag: spec 3.1 keys through :mod:`.metrics`, then the bag's own keys.
+    Metrics of a bag: theory 3.1 keys through :mod:`.metrics`, then the bag's own keys.
 
     :param log: the bag's :class:`BagLog`.
     :param after: start times (s) of the error windows; default :data:`DEFAULT_AFTER` of the
-        model. The spec keys are always there; other start times add ``error_rms_after_<T>s``
-        and ``error_max_after_<T>s``.
+        model. The keys of theory 3.1 are always there; other start times add
+        ``error_rms_after_<T>s`` and ``error_max_after_<T>s``.
     :return: ``{key: value}`` in a stable order, plain JSON types (None where unknown); an arm
         bag with an actuator failure adds ``actuator_failure``
         (:func:`.failure_events.failure_section`: failure and switch times, errors before and

@@ -1,17 +1,17 @@
 """
-Acceptance bands of CONTROL_SPEC.md section 5 as data, and their evaluation.
+Acceptance bands of docs/theory.md section 5 as data, and their evaluation.
 
 :data:`BANDS` holds the absolute checks, per scenario, as ``(metric, op, limits, source)``;
 :data:`RELATIVE_BANDS` the ablation and baseline checks, as a ratio of one run's metric to
-another's (or of two metrics of one run). ``metric`` is a key of spec 3.1 (or of
+another's (or of two metrics of one run). ``metric`` is a key of theory 3.1 (or of
 :data:`SUPPLEMENTARY_ARM_KEYS` / :data:`SUPPLEMENTARY_MRAC_KEYS`), optionally reduced:
 ``name[i]`` (element i of a list), ``max(name)`` or ``min(name)`` (of a list). ``op`` is one of
 ``<``, ``<=``, ``>``, ``>=`` (``limits`` a number) or ``in`` (``limits`` a closed interval
-``(low, high)``). ``source`` says where the band comes from: ``spec 5`` (or another section) for
-the specification's own numbers, ``ours`` where the spec says "bounded", "about" or "similar"
+``(low, high)``). ``source`` says where the band comes from: ``theory 5`` (or another section) for
+the theory's own numbers, ``ours`` where it says "bounded", "about" or "similar"
 and we had to choose a number.
 
-:func:`supplementary_metrics` computes the few quantities the bands need that spec 3.1 has no
+:func:`supplementary_metrics` computes the few quantities the bands need that theory 3.1 has no
 key for (initial error, whole-run extremes of the estimates, the overall MRAC error peak and
 its time, the reference-model amplitudes). :func:`evaluate_bands` turns a
 ``{scenario: {metric: value}}`` mapping into one :class:`BandResult` per band whose scenarios
@@ -45,55 +45,55 @@ SUPPLEMENTARY_MRAC_KEYS = ('error_max_overall', 'error_peak_time', 'model_amplit
 
 FAILURE_KEYS = ('detection_delay', 'error_max_after_failure', 'recovery_time_1cm',
                 'passive_torque_max', 'torque_peak_after_switch', 'theta_hat_jump')
-"""Actuator-failure runs (issue 7): the keys of :func:`.failover.failure_metrics` the bands
+"""Actuator-failure runs: the keys of :func:`.failover.failure_metrics` the bands
 check (for a bag: its ``actuator_failure`` section, same keys)."""
 
-_S5 = 'spec 5'
+_S5 = 'theory 5'
 _ARM_ROBUST = [
     ('error_rms_after_2s', '<', 0.003, _S5),
-    ('error_max_after_2s', '<', 0.01, 'ours (spec 5 "no divergence")'),
+    ('error_max_after_2s', '<', 0.01, 'ours (theory 5 "no divergence")'),
 ]
 _ARM_PASSIVE_MISMATCH = [
     ('mismatch_max', '>', 1.0, _S5),
-    ('max(torque_peak)', 'in', (15.0, 22.0), 'ours (spec 5 "about 18-20 N m")'),
+    ('max(torque_peak)', 'in', (15.0, 22.0), 'ours (theory 5 "about 18-20 N m")'),
 ]
 _MRAC_ROBUST = [
     ('error_rms_after_20s', '<', 0.2, _S5),
     ('input_peak', '<', 2.0, _S5),
-    ('gains_abs_max', '<', 10.0, 'ours (spec 5 "bounded")'),
+    ('gains_abs_max', '<', 10.0, 'ours (theory 5 "bounded")'),
 ]
 
-_I7 = 'issue 7'
+_FO = 'failover.md'
 _FAILURE_TRACKING = [
-    ('error_max_after_failure', '<', 0.005, f'ours ({_I7}: the tip error stays bounded)'),
-    ('recovery_time_1cm', '<=', 0.1, f'ours ({_I7}: back below the 1 cm band of spec 5)'),
-    ('passive_torque_max', '<=', 0.0, f'{_I7} (the failed joint gets no torque at all)'),
-    ('max(torque_peak_after_switch)', '<', 10.0, f'{_I7} (no spike beyond the 10 N m limits)'),
-    ('theta_hat_jump', '<', 1e-3, f'ours ({_I7}: the estimates are kept across the switch)'),
+    ('error_max_after_failure', '<', 0.005, f'ours ({_FO}: the tip error stays bounded)'),
+    ('recovery_time_1cm', '<=', 0.1, f'ours ({_FO}: back below the 1 cm band of theory 5)'),
+    ('passive_torque_max', '<=', 0.0, f'{_FO} (the failed joint gets no torque at all)'),
+    ('max(torque_peak_after_switch)', '<', 10.0, f'{_FO} (no spike beyond the 10 N m limits)'),
+    ('theta_hat_jump', '<', 1e-3, f'ours ({_FO}: the estimates are kept across the switch)'),
 ]
 
 BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
     'arm_default': [
-        ('initial_error[0]', 'in', (0.0499, 0.0501), 'spec 1.6'),
-        ('initial_error[1]', 'in', (-0.0501, -0.0499), 'spec 1.6'),
+        ('initial_error[0]', 'in', (0.0499, 0.0501), 'theory 1.6'),
+        ('initial_error[1]', 'in', (-0.0501, -0.0499), 'theory 1.6'),
         ('settle_time_1cm', '<=', 0.6, _S5),
         ('error_rms_after_2s', '<', 0.002, _S5),
         ('error_max_after_2s', '<', 0.003, _S5),
         ('max(torque_peak)', '<', 10.0, _S5),
-        ('torque_peak_time', '<', 0.05, 'ours (spec 5 "largest at t = 0")'),
+        ('torque_peak_time', '<', 0.05, 'ours (theory 5 "largest at t = 0")'),
         ('min(passive_angle_range)', '>=', 1.5, _S5),
         ('max(passive_angle_range)', '<=', 2.6, _S5),
         ('passive_rate_max', '<', 1.5, _S5),
         ('det_min', '>', 1.0, _S5),
-        ('det_min', 'in', (3.9, 4.7), 'ours (spec 3.1 "about 4.3")'),
-        ('det_min_nominal', 'in', (6.4, 7.8), 'ours (spec 3.1 "about 7.1")'),
-        ('mismatch_max', 'in', (0.25, 0.35), 'ours (spec 5 "about 0.3")'),
+        ('det_min', 'in', (3.9, 4.7), 'ours (theory 3.1 "about 4.3")'),
+        ('det_min_nominal', 'in', (6.4, 7.8), 'ours (theory 3.1 "about 7.1")'),
+        ('mismatch_max', 'in', (0.25, 0.35), 'ours (theory 5 "about 0.3")'),
         ('theta_hat_min', '>=', 0.0, _S5),
-        ('theta_hat_max', '<', 10.0, 'ours (spec 5 "bounded")'),
+        ('theta_hat_max', '<', 10.0, 'ours (theory 5 "bounded")'),
         ('rho_speed_peak_lag', '<', 0.25,
-         'ours (spec 5 "rho largest when the joints are fastest")'),
+         'ours (theory 5 "rho largest when the joints are fastest")'),
     ],
-    'arm_robust_off': [('error_max_after_2s', '<', 0.01, 'ours (spec 5 "still bounded")')],
+    'arm_robust_off': [('error_max_after_2s', '<', 0.01, 'ours (theory 5 "still bounded")')],
     'arm_disturbance': list(_ARM_ROBUST),
     'arm_mismatch_alt': list(_ARM_ROBUST),
     'arm_mismatch_alt_dist': list(_ARM_ROBUST),
@@ -111,16 +111,16 @@ BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
         ('error_max_after_2s', '<', 0.003, 'ours (the default-run bands)'),
     ],
     'arm_failure_joint3': [
-        ('detection_delay', '<=', 0.06, f'ours ({_I7}: from the effort, 50 ms measured while '
+        ('detection_delay', '<=', 0.06, f'ours ({_FO}: from the effort, 50 ms measured while '
          'joint 3 carries 0.02 N m)'),
     ] + _FAILURE_TRACKING,
     'arm_failure_joint3_notified': [
-        ('detection_delay', '<=', 0.005, f'ours ({_I7}: notified; 0 headless, a step or two '
+        ('detection_delay', '<=', 0.005, f'ours ({_FO}: notified; 0 headless, a step or two '
          'over DDS)'),
     ] + _FAILURE_TRACKING,
     'arm_failure_joint2': [
-        ('passive_torque_max', '<=', 0.0, f'{_I7} (the failed joint gets no torque at all)'),
-        ('max(torque_peak_after_switch)', '<', 1.0, f"ours ({_I7}: braking, tau = -0.1 q')"),
+        ('passive_torque_max', '<=', 0.0, f'{_FO} (the failed joint gets no torque at all)'),
+        ('max(torque_peak_after_switch)', '<', 1.0, f"ours ({_FO}: braking, tau = -0.1 q')"),
     ],
     'mrac_default': [
         ('model_amplitude', 'in', (2.95, 3.03), _S5 + ' ("about 2.99 rad")'),
@@ -128,14 +128,14 @@ BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
         ('input_peak', 'in', (1.0, 1.5), _S5),
         ('error_rms_after_20s', 'in', (0.05, 0.15), _S5),
         ('error_max_after_100s', '<', 0.15, _S5),
-        ('error_max_overall', 'in', (0.25, 0.35), 'ours (spec 5 "about 0.3 rad")'),
-        ('error_peak_time', 'in', (20.0, 28.0), 'ours (spec 5 "near t = 24 s")'),
-        ('gains_final[2]', '>', 1.18, 'spec 2.3 (k2 past k2* + f_v)'),
-        ('gains_abs_max', '<', 10.0, 'ours (spec 5 "bounded")'),
+        ('error_max_overall', 'in', (0.25, 0.35), 'ours (theory 5 "about 0.3 rad")'),
+        ('error_peak_time', 'in', (20.0, 28.0), 'ours (theory 5 "near t = 24 s")'),
+        ('gains_final[2]', '>', 1.18, 'theory 2.3 (k2 past k2* + f_v)'),
+        ('gains_abs_max', '<', 10.0, 'ours (theory 5 "bounded")'),
     ],
     'mrac_robust_off': [('input_peak', '>', 3.0, _S5)],
-    'mrac_sgn': [('input_peak', '>', 3.0, 'ours (spec 5 "far above 1.5 N m")')],
-    'mrac_slow_reference': [('input_peak', 'in', (0.7, 0.9), 'ours (spec 5 "near 0.8 N m")')],
+    'mrac_sgn': [('input_peak', '>', 3.0, 'ours (theory 5 "far above 1.5 N m")')],
+    'mrac_slow_reference': [('input_peak', 'in', (0.7, 0.9), 'ours (theory 5 "near 0.8 N m")')],
     'mrac_mismatch_up': list(_MRAC_ROBUST),
     'mrac_mismatch_down': list(_MRAC_ROBUST),
     'mrac_disturbance': list(_MRAC_ROBUST),
@@ -145,17 +145,17 @@ BANDS: dict[str, list[tuple[str, str, Limits, str]]] = {
 
 RELATIVE_BANDS: list[tuple[str, str, str, str, str, Limits, str]] = [
     ('arm_robust_off', 'error_rms_after_2s', 'arm_default', 'error_rms_after_2s', '>=', 3.0,
-     'ours (spec 5 "several times larger")'),
+     'ours (theory 5 "several times larger")'),
     ('arm_pd', 'error_rms_after_2s', 'arm_default', 'error_rms_after_2s', '>=', 3.0,
      'ours (baseline: no feedforward, no bhat)'),
     ('mrac_default', 'error_max_after_100s', 'mrac_default', 'error_max_overall', '<', 0.75,
-     'ours (spec 5 "envelope decreases after its largest peak")'),
+     'ours (theory 5 "envelope decreases after its largest peak")'),
     ('mrac_adaptation_off', 'error_rms_after_20s', 'mrac_default', 'error_rms_after_20s', 'in',
      (2.0, 3.0), _S5),
     ('mrac_robust_off', 'error_max_overall', 'mrac_default', 'error_max_overall', '>=', 3.0,
      _S5),
     ('mrac_sgn', 'error_rms_after_20s', 'mrac_default', 'error_rms_after_20s', 'in',
-     (0.5, 1.5), 'ours (spec 5 "similar error")'),
+     (0.5, 1.5), 'ours (theory 5 "similar error")'),
     ('mrac_pd', 'error_rms_after_20s', 'mrac_default', 'error_rms_after_20s', '>=', 1.5,
      'ours (baseline: no feedforward, no adaptation)'),
 ]
@@ -175,7 +175,7 @@ class Band:
     :param metric: metric expression (see the module docstring).
     :param op: comparison, one of :data:`OPS`.
     :param limits: the bound (a number) or the closed interval ``(low, high)`` for ``in``.
-    :param source: where the number comes from (``spec 5``, ``ours (...)``).
+    :param source: where the number comes from (``theory 5``, ``ours (...)``).
     :param reference: for a ratio, the run of the denominator; None for an absolute band.
     :param reference_metric: the metric expression of the denominator.
     """
@@ -312,7 +312,7 @@ def evaluate_bands(metrics_by_scenario: Mapping[str, Mapping[str, Any]],
     """
     Check the bands against measured metrics.
 
-    :param metrics_by_scenario: ``{scenario: {metric: value}}`` (spec 3.1 keys plus the
+    :param metrics_by_scenario: ``{scenario: {metric: value}}`` (theory 3.1 keys plus the
         supplementary ones).
     :param bands: the bands to check; :func:`all_bands` if None.
     :return: one result per band whose scenarios are all present, in band order. A band whose

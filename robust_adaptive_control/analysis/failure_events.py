@@ -1,7 +1,7 @@
 """
 Actuator failures in a recorded run: the failure, the switch, and the metrics around them.
 
-A failure run (issue 7, docs/failover.md) leaves three traces in a bag, all optional:
+A failure run (docs/failover.md) leaves three traces in a bag, all optional:
 
 - ``simulator/status`` (``diagnostic_msgs/DiagnosticStatus``): ``failed_joints`` (joint names,
   comma-separated, ``''`` when none), ``failure_times`` (``name=seconds``, comma-separated),

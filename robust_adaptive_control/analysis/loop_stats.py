@@ -1,7 +1,7 @@
 """
 Control-loop statistics of a recorded run: achieved rate, latency, missed steps, dropped messages.
 
-Source: CONTROL_SPEC.md section 3.1 (keys ``rate_achieved``, ``latency_p50``, ``latency_p99``,
+Source: docs/theory.md section 3.1 (keys ``rate_achieved``, ``latency_p50``, ``latency_p99``,
 ``latency_max``, ``missed_steps``, ``dropped_messages``) and the topic contract (one
 ``effort_commands`` message per ``joint_states`` stamp; stamps are simulation times ``k dt``).
 
@@ -55,7 +55,7 @@ STAT_KEYS = ('rate_achieved', 'latency_p50', 'latency_p99', 'latency_max', 'miss
 @dataclass(frozen=True, eq=False)
 class LoopStats:
     """
-    Loop statistics of one run (spec 3.1 keys as attributes).
+    Loop statistics of one run (theory 3.1 keys as attributes).
 
     :param rate_achieved: median control rate (Hz, steps per wall second).
     :param latency_p50: median state-to-answer latency (s), NaN without answers.
@@ -79,7 +79,7 @@ class LoopStats:
     latencies: Array
 
     def as_dict(self) -> dict[str, float | int]:
-        """Return the spec 3.1 keys with plain Python numbers (NaN stays NaN)."""
+        """Return the theory 3.1 keys with plain Python numbers (NaN stays NaN)."""
         return {key: getattr(self, key) for key in STAT_KEYS}
 
 

@@ -1,5 +1,5 @@
 """
-Closed-loop metrics with the stable keys of CONTROL_SPEC.md section 3.1 (arrays in, JSON out).
+Closed-loop metrics with the stable keys of docs/theory.md section 3.1 (arrays in, JSON out).
 
 The ``*_from_arrays`` functions take plain arrays (from a headless run or a bag); ``arm_metrics``
 and ``mrac_metrics`` unpack a log with the layout of :class:`robust_adaptive_control.scenarios.
@@ -96,7 +96,7 @@ def arm_metrics_from_arrays(t: ArrayLike, error: ArrayLike, torque: ArrayLike,
                             mismatch: ArrayLike | None = None,
                             theta_hat: ArrayLike | None = None) -> dict[str, Any]:
     """
-    Arm metrics of spec 3.1.
+    Arm metrics of theory 3.1.
 
     :param t: sample times (s), shape (N,).
     :param error: tip error e = p - p_d (m), shape (N, 2), or its norm, shape (N,).
@@ -131,7 +131,7 @@ def arm_metrics_from_arrays(t: ArrayLike, error: ArrayLike, torque: ArrayLike,
 def mrac_metrics_from_arrays(t: ArrayLike, error: ArrayLike, command: ArrayLike,
                              gains: ArrayLike | None = None) -> dict[str, Any]:
     """
-    Single-joint metrics of spec 3.1.
+    Single-joint metrics of theory 3.1.
 
     :param t: sample times (s), shape (N,).
     :param error: e = th - thm (rad), shape (N,).

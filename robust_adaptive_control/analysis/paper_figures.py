@@ -2,7 +2,7 @@
 Figures that reproduce the papers' simulation figures from headless runs.
 
 Besides the papers' figures it draws the overlays of the robustness runs and ablations
-(CONTROL_SPEC.md sections 4-5).
+(docs/theory.md sections 4-5).
 
 Shin & Lee (arm): Fig. 2 analogue :func:`snapshots_figure` (arm snapshots along the circle,
 link 3 swinging passively, the limit of the nonsingular region drawn) and Fig. 3 analogue
@@ -43,10 +43,10 @@ Array = NDArray[np.float64]
 MM = 1e3
 DPI = plots.DPI
 SNAPSHOTS = 8  # arm drawings along the circle (equal steps of the desired phase)
-SETTLE_TIME = 0.6  # s, spec 5: ||e|| < 1 cm from here on
+SETTLE_TIME = 0.6  # s, theory 5: ||e|| < 1 cm from here on
 ZOOM_START = 1.0  # s, start of the zoomed error inset
-PASSIVE_BAND = (1.5, 2.6)  # rad, spec 5 range of q3 in the default run
-PASSIVE_RATE_LIMIT = 1.5  # rad/s, spec 5
+PASSIVE_BAND = (1.5, 2.6)  # rad, theory 5 range of q3 in the default run
+PASSIVE_RATE_LIMIT = 1.5  # rad/s, theory 5
 ENVELOPE_SAMPLES = 50  # steps per block of a chattering input's envelope (50 ms)
 SGN_WINDOW = (30.0, 30.03)  # s: a few control periods to show the sgn chatter step by step
 LLHM_LIMITS = {'angle': (-3.0, 4.0), 'rate': (-0.5, 0.5), 'input': (-1.5, 1.5)}
@@ -99,7 +99,7 @@ class RunView:
 
 def link_points(params: PlanarArmParams, q: Array) -> Array:
     """
-    Return the base, joint and tip positions of a planar arm (spec 1.2).
+    Return the base, joint and tip positions of a planar arm (theory 1.2).
 
     :param params: arm data (link lengths in m).
     :param q: relative joint angles (rad), shape (..., n).
@@ -190,7 +190,7 @@ def _snapshot_panel(ax: Any, log: Any, points: Array, idx: NDArray[np.int64], k:
 def _passive_panels(left: Any, right: Any, log: Any, idx: NDArray[np.int64]) -> None:
     j = log.passive[0]
     left.axhspan(*PASSIVE_BAND, color='#fdae6b', alpha=0.25,
-                 label=f'spec 5 range [{PASSIVE_BAND[0]:g}, {PASSIVE_BAND[1]:g}] rad')
+                 label=f'theory 5 range [{PASSIVE_BAND[0]:g}, {PASSIVE_BAND[1]:g}] rad')
     left.plot(log.t, log.q[:, j], color=_PASSIVE, label=f'$q_{j + 1}$')
     left.plot(log.t[idx], log.q[idx, j], 'o', color='k', markersize=3.5, label='snapshots')
     left.set_ylabel(f'passive angle $q_{j + 1}$ (rad)')
@@ -199,7 +199,7 @@ def _passive_panels(left: Any, right: Any, log: Any, idx: NDArray[np.int64]) -> 
         right.axhline(sign * PASSIVE_RATE_LIMIT, color='0.5', linestyle=':')
     right.plot(log.t, log.qd[:, j], color=_PASSIVE, label=f"$q_{j + 1}'$")
     right.plot([], [], color='0.5', linestyle=':',
-               label=f'spec 5 limit $\\pm${PASSIVE_RATE_LIMIT:g} rad/s')
+               label=f'theory 5 limit $\\pm${PASSIVE_RATE_LIMIT:g} rad/s')
     right.set_ylabel(f"passive rate $q_{j + 1}'$ (rad/s)")
     right.legend(loc='lower right', fontsize='small')
     for ax in (left, right):
@@ -250,7 +250,7 @@ def tracking_error_figure(log: Any) -> Figure:
     Shin & Lee Fig. 3 analogue: x and y tip errors against time, with a zoom after 1 s.
 
     Built on :func:`.plots.arm_error_figure` (e_x, e_y and ||e|| in mm, the 1 cm line); adds
-    the y error dashed as in the paper, the t = 0.6 s mark of spec 5 and an inset at the
+    the y error dashed as in the paper, the t = 0.6 s mark of theory 5 and an inset at the
     millimetre scale.
     """
     view = RunView(log)
@@ -260,7 +260,7 @@ def tracking_error_figure(log: Any) -> Figure:
             if line.get_label() == 'e_y':
                 line.set_linestyle('--')
         ax.axvline(SETTLE_TIME, color='0.5', linestyle='-.', linewidth=1.0,
-                   label=f't = {SETTLE_TIME:g} s: spec 5 bound 1 cm from here on')
+                   label=f't = {SETTLE_TIME:g} s: theory 5 bound 1 cm from here on')
         ax.legend(loc='upper right', fontsize='small')
     _zoom_inset(fig.axes[0], log.t, view.error() * MM)
     fig.suptitle(f'Position tracking error ({log.scenario.name}; cf. Shin & Lee Fig. 3)')
@@ -283,7 +283,7 @@ def estimates_figure(log: Any) -> Figure | None:
     """
     Adaptive bound estimates and rho (:func:`.plots.estimates_figure`) with ||q'|| overlaid.
 
-    Spec 5 expects rho to be largest when the joints are fastest; the joint speed is drawn on
+    Theory 5 expects rho to be largest when the joints are fastest; the joint speed is drawn on
     a second axis of the rho panel. None for a law without estimates.
     """
     fig = plots.estimates_figure(RunView(log))
@@ -353,7 +353,7 @@ def input_overlay_figure(logs: Sequence[Any], title: str) -> Figure:
 
 def failure_figure(detected: Any, notified: Any) -> Figure:
     """
-    Actuator failure of joint 3 mid-circle (issue 7): tip error and applied torques.
+    Actuator failure of joint 3 mid-circle: tip error and applied torques.
 
     Top: ||e|| (mm, log scale) of the run that detects the failure from the efforts and of the
     run the simulator notifies, with the failure and the switch times marked. Bottom: the

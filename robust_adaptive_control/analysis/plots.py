@@ -2,7 +2,7 @@
 Figures of recorded runs (PNG, matplotlib's object API with the Agg canvas, no pyplot).
 
 Arm (after Shin & Lee, Figs. 2-3): tip path against the reference with the nonsingular disc of
-the singularity map (spec 1.5), tip error (x, y, norm), active torques, adaptive bound
+the singularity map (theory 1.5), tip error (x, y, norm), active torques, adaptive bound
 estimates, passive joint angle and rate. Joint (after Liu et al., Figs. 1-3): angle th against
 the reference-model output thm, rate th' against thm', control input u, adaptive gains
 k0..k2. Both: tracking error and the state-to-answer latency histogram. Several runs: overlaid
@@ -101,7 +101,7 @@ def _mark_bag_failure(axes: Sequence[Any], log: BagLog) -> None:
 
 def nonsingular_radius(log: BagLog) -> float | None:
     """
-    Radius of the nonsingular disc (m) from the planner's (nominal) data, spec 1.5.
+    Radius of the nonsingular disc (m) from the planner's (nominal) data, theory 1.5.
 
     The map is computed in this process (about 0.2 s for three links), not read from the disk
     cache, so a cache written by another version of the planner cannot show a wrong disc.
@@ -252,7 +252,7 @@ def joint_error_figure(log: BagLog) -> Figure:
 
 
 def gains_figure(log: BagLog) -> Figure | None:
-    """Adaptive gains k0..k2 with the ideal gains of the spec 4.2 plant; None if absent."""
+    """Adaptive gains k0..k2 with the ideal gains of the theory 4.2 plant; None if absent."""
     if not _has(log, GAIN_NAMES):
         return None
     fig, (ax,) = _figure(size=(10.0, 4.5))
@@ -261,7 +261,7 @@ def gains_figure(log: BagLog) -> Figure | None:
     for i, name in enumerate(GAIN_NAMES):
         line, = ax.plot(log.t, log.signals[name], label=name)
         ax.axhline(ideal[i], color=line.get_color(), linestyle=':', linewidth=1.0,
-                   label=f'{name}* (spec 4.2 plant)')
+                   label=f'{name}* (theory 4.2 plant)')
     ax.set_xlabel('time (s)')
     ax.set_ylabel('gain (N m/rad, N m s/rad)')
     fig.legend(loc='outside right upper', fontsize='small')

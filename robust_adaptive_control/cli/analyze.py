@@ -1,7 +1,7 @@
 """
 Command line: metrics, loop statistics and figures of recorded runs, read without ROS.
 
-``analyze BAG [BAG ...]`` prints one table with a column per bag (spec 3.1 metrics, the loop
+``analyze BAG [BAG ...]`` prints one table with a column per bag (theory 3.1 metrics, the loop
 statistics, saturation share, torque RMS); ``--json`` prints ``{"<bag>": {...}}`` with the same
 keys (a bag with an actuator failure adds an ``actuator_failure`` object, rows
 ``actuator_failure.<key>`` in the table); ``--plot DIR`` writes PNG figures (and overlaid
@@ -96,7 +96,7 @@ def load_arm_yaml(path: str | os.PathLike) -> PlanarArmParams:
 
     Keys (``arm.link_lengths``, ``arm.com``, ``arm.masses``, ``arm.inertias``,
     ``arm.passive_joints``, ``arm.friction``) may be dotted or nested, at the top level or under
-    ``<node>: ros__parameters:``; keys left out keep the default real data of spec 4.1.
+    ``<node>: ros__parameters:``; keys left out keep the default real data of theory 4.1.
 
     :param path: the YAML file.
     :return: the arm data.
@@ -148,7 +148,7 @@ def analyze_log(bag: str | os.PathLike, *, model: str | None = None,
 
 def analyze_bag(bag: str | os.PathLike, **options: Any) -> dict[str, Any]:
     """
-    Metrics of one bag, the ``analyze --json`` object of that bag (keys of spec 3.1 and more).
+    Metrics of one bag, the ``analyze --json`` object of that bag (keys of theory 3.1 and more).
 
     :param bag: bag folder or ``.mcap`` file.
     :param options: ``model``, ``after``, ``namespace``, ``arm_yaml``, ``nominal_pattern`` as
@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--namespace', help='namespace of the nodes (default: detected)')
     parser.add_argument('--arm-yaml', type=Path, metavar='FILE',
                         help='real arm data for det_min and the kinematics: a simulator params '
-                             'file (default: the real data of spec 4.1)')
+                             'file (default: the real data of theory 4.1)')
     parser.add_argument('--nominal-pattern', choices=sorted(NOMINAL_PATTERNS), default='default',
                         help='nominal model for det_min_nominal and mismatch_max '
                              '(default: %(default)s)')

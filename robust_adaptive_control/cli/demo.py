@@ -1712,8 +1712,9 @@ def print_report(options: DemoOptions, setup: Mapping[str, Any], result: RunResu
     print(format_counts(table))
     if bands:
         print()
-        where = ('issue 7, analysis/bands.py' if options.scenario.name.startswith('arm_failure')
-                 else 'CONTROL_SPEC.md section 5')
+        failure = options.scenario.name.startswith('arm_failure')
+        where = ('docs/failover.md, analysis/bands.py' if failure
+                 else 'docs/theory.md section 5')
         print(f'acceptance bands of {options.scenario.headless} ({where}):')
         print(text_table(bands), end='')
     if stall is not None:

@@ -1,10 +1,10 @@
 """
 Command line: reproduce both papers' simulations headless, with figures and acceptance bands.
 
-``reproduce`` runs every scenario of CONTROL_SPEC.md section 3.1 (the papers' default runs, the
+``reproduce`` runs every scenario of docs/theory.md section 3.1 (the papers' default runs, the
 robustness runs and the ablations of sections 4-5) through
 :func:`robust_adaptive_control.scenarios.run_scenario`, in parallel over ``--jobs`` processes,
-computes the spec 3.1 metrics (plus the supplementary ones the bands need), checks them against
+computes the theory 3.1 metrics (plus the supplementary ones the bands need), checks them against
 the bands of section 5 (:mod:`robust_adaptive_control.analysis.bands`) and writes into
 ``--output``:
 
@@ -63,17 +63,17 @@ SPEC_SCENARIOS = (
     + ('arm_pd', 'mrac_default', 'mrac_adaptation_off', 'mrac_robust_off', 'mrac_sgn',
        'mrac_slow_reference', 'mrac_mismatch_up', 'mrac_mismatch_down', 'mrac_disturbance',
        'mrac_mismatch_up_dist', 'mrac_pd'))
-"""The scenario names of CONTROL_SPEC.md 3.1."""
+"""The scenario names of docs/theory.md section 3.1."""
 PAPER_SCENARIOS = SPEC_SCENARIOS + ('arm_fully_actuated', 'arm_failure_joint3',
                                     'arm_failure_joint3_notified', 'arm_failure_joint2')
-"""The default selection: spec 3.1 and the fully actuated arm (where the catalogue has it)."""
+"""The default selection: theory 3.1 and the fully actuated arm (where the catalogue has it)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Build the command-line parser."""
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Run the papers' simulations headless (every scenario of CONTROL_SPEC.md "
+        description="Run the papers' simulations headless (every scenario of docs/theory.md "
                     '3.1), write the figures, and check the metrics against the acceptance '
                     'bands of section 5. Exit status 1 if any band fails.')
     parser.add_argument('--output', type=Path, default=None,
@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'runs/reproduce_<timestamp>)')
     parser.add_argument('--scenarios', nargs='+', metavar='NAME', default=None,
                         help='scenario names or shell patterns of the catalogue (e.g. "arm_*", '
-                             '"*" for every one); default: the paper scenarios (spec 3.1 and '
+                             '"*" for every one); default: the paper scenarios (theory 3.1 and '
                              'arm_fully_actuated)')
     parser.add_argument('--no-figures', action='store_true', help='skip the figures')
     parser.add_argument('--jobs', type=int, default=2,
@@ -127,7 +127,7 @@ class Run:
 
 
 def run_one(name: str) -> Run:
-    """Run one scenario and compute its metrics (spec 3.1 keys plus the supplementary ones)."""
+    """Run one scenario and compute its metrics (theory 3.1 keys plus the supplementary ones)."""
     start, cpu = time.perf_counter(), time.process_time()
     log = run_scenario(name)
     values = metrics(log)
@@ -245,7 +245,7 @@ def bands_markdown(results: Sequence[BandResult], selected: Sequence[str]) -> st
     """``bands.md``: a heading, the counts and the table."""
     failed = failures(results)
     verdict = 'all passed' if not failed else f'{len(failed)} FAILED'
-    return (f'# Acceptance bands (CONTROL_SPEC.md section 5)\n\n'
+    return (f'# Acceptance bands (docs/theory.md section 5)\n\n'
             f'{len(selected)} scenarios, {len(results)} bands evaluated: {verdict}.\n\n'
             + markdown_table(results))
 

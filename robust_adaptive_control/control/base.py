@@ -1,7 +1,7 @@
 """
 Interface shared by every control law, and the small validation and saturation helpers they use.
 
-A law is sampled once per control period (CONTROL_SPEC.md section 3): it reads the state at
+A law is sampled once per control period (docs/theory.md section 3): it reads the state at
 ``t_k``, computes the command with the estimates of step k, then advances its estimates by
 forward Euler. The signals it returns are the values used for that command (before the update),
 in a fixed order (``signal_names``) so that a node can publish them as a fixed-layout array.

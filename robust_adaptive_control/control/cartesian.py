@@ -1,7 +1,7 @@
 """
 Robust adaptive Cartesian control of a planar arm with passive joints.
 
-Source: CONTROL_SPEC.md section 1.4, the reconstruction of Shin & Lee (Electronics Letters),
+Source: docs/theory.md section 1.4, the reconstruction of Shin & Lee (Electronics Letters),
 eqs. 3-7. The law holds only the nominal arm data (hats): ``tau_a = Dhat_a^+ (u - bhat)`` with
 ``u = v + dv``, ``v = p_d'' - (K + Lambda) e' - K Lambda e``, the robust term
 ``dv = -rho^2 s / (rho ||s|| + eps)`` and the adaptive bound ``rho = phi^T theta_hat``,
@@ -84,7 +84,7 @@ def check_arm_fields(gains: Any) -> None:
 @dataclass(frozen=True)
 class CartesianGains:
     """
-    Gains and options of the Cartesian law (spec 1.4, defaults of spec 4.1).
+    Gains and options of the Cartesian law (theory 1.4, defaults of theory 4.1).
 
     :param lam: Lambda = diag(lam), filtered-error bandwidth per axis (1/s), > 0.
     :param k: K = diag(k), error-dynamics gain per axis (1/s), > 0.
@@ -391,10 +391,10 @@ class _CartesianBase(ArmLawBase):
 
 class CartesianLaw(FastArmTerms, _CartesianBase):
     """
-    Robust adaptive Cartesian law of spec 1.4 in plain floats, for a 3-link arm.
+    Robust adaptive Cartesian law of theory 1.4 in plain floats, for a 3-link arm.
 
     :param nominal: the controller's (nominal) arm data; its ``passive`` flags fix the split.
-    :param gains: :class:`CartesianGains` or a mapping of its fields; defaults of spec 4.1.
+    :param gains: :class:`CartesianGains` or a mapping of its fields; defaults of theory 4.1.
     :param dt: control period (s), used by the forward-Euler update of the estimates.
     :param real_params: the real arm, only to log ``mismatch = ||D_a Dhat_a^+ - I||`` and the
         real ``det(D_a D_a^T)`` (NaN when None); never used for the command.

@@ -1,9 +1,9 @@
 """
-Actuator-failure detection and fail-over of the Cartesian law (issue 7).
+Actuator-failure detection and fail-over of the Cartesian law.
 
 Source: the fault-tolerance reading of Shin & Lee (an actuator that fails together with its brake
-leaves a free-swinging passive joint, and the Cartesian law of CONTROL_SPEC.md section 1.4 for
-underactuated arms keeps the tip on its path) and spec 1.3-1.4 (D_a for any split; the estimates
+leaves a free-swinging passive joint, and the Cartesian law of docs/theory.md section 1.4 for
+underactuated arms keeps the tip on its path) and theory 1.3-1.4 (D_a for any split; the estimates
 theta_hat bound the lumped uncertainty and do not depend on the split).
 
 :class:`FailureDetector` compares, per actuated joint, the command of step k-1 with the effort the
@@ -61,7 +61,7 @@ from robust_adaptive_control.planning.singularity import NONSINGULAR
 
 NAN = float('nan')
 TASK_DIM = 2
-BAND_1CM = 0.01  # m: the error band of spec 5
+BAND_1CM = 0.01  # m: the error band of theory 5
 DEFAULT_BRAKE_GAIN = 0.1  # N m s/rad: measured best energy decay for a free middle joint
 _BASE_NAMES = cartesian_signal_names(())
 _BASE_SIGNALS = len(_BASE_NAMES)

@@ -1,7 +1,7 @@
 """
 Robust model-reference adaptive control of a single space-manipulator joint.
 
-Source: CONTROL_SPEC.md sections 2.2-2.3 (after Liu, Li, Hu, Ma, "An exponentially convergent
+Source: docs/theory.md sections 2.2-2.3 (after Liu, Li, Hu, Ma, "An exponentially convergent
 adaptive robust based space manipulator noise control method"), error convention
 ``e = th - thm``:
 
@@ -42,7 +42,7 @@ SIGNAL_NAMES = ('e', 'ed', 'ehat', 'thm', 'thm_d', 'r', 'v', 'k0', 'k1', 'k2', '
 @dataclass(frozen=True)
 class MracGains:
     """
-    Gains and options of the robust MRAC (spec 2.3, defaults of spec 4.2).
+    Gains and options of the robust MRAC (theory 2.3, defaults of theory 4.2).
 
     :param a0: reference-model stiffness (1/s^2), > 0.
     :param a1: reference-model damping (1/s), > 0.
@@ -111,7 +111,7 @@ class MracState:
 
 def lyapunov_matrix(a0: float, a1: float, q: Sequence[float]) -> np.ndarray:
     """
-    P solving A^T P + P A = -Q for A = [[0, 1], [-a0, -a1]] (spec 2.2).
+    P solving A^T P + P A = -Q for A = [[0, 1], [-a0, -a1]] (theory 2.2).
 
     :param a0: reference-model stiffness (1/s^2).
     :param a1: reference-model damping (1/s).
@@ -131,9 +131,9 @@ def sat(z: float) -> float:
 
 class MracLaw:
     """
-    Robust MRAC of spec 2.3 in plain floats.
+    Robust MRAC of theory 2.3 in plain floats.
 
-    :param gains: :class:`MracGains` or a mapping of its fields; defaults of spec 4.2.
+    :param gains: :class:`MracGains` or a mapping of its fields; defaults of theory 4.2.
     :param dt: control period (s): Euler step of the gains and RK4 step of the reference model.
     :param estimates: initial gains k(0) (also restored by :meth:`reset`); zeros if None.
     :param thm0: initial reference-model output (rad).

@@ -1,8 +1,8 @@
 """
-PD baselines of CONTROL_SPEC.md section 3.1 for both models.
+PD baselines of docs/theory.md section 3.1 for both models.
 
 Arm: ``tau_a = Dhat_a^+ (-(K + Lambda) e' - K Lambda e)``, the nominal decoupling with the gains
-of spec 4.1 but no feedforward ``p_d''``, no ``bhat`` and no robust or adaptive term (same
+of theory 4.1 but no feedforward ``p_d''``, no ``bhat`` and no robust or adaptive term (same
 singularity guard, null-space term and limits as :mod:`.cartesian`). Joint:
 ``u = -k_p e - k_d e'`` on the error to the reference-model trajectory (the model integrated as
 in the MRAC), no feedforward and no adaptation.
@@ -119,7 +119,7 @@ class PdArmLaw(FastArmTerms, ArmLawBase):
 @dataclass(frozen=True)
 class PdJointGains:
     """
-    Gains of the joint PD baseline (spec 3.1) and of its reference model (spec 4.2).
+    Gains of the joint PD baseline (theory 3.1) and of its reference model (theory 4.2).
 
     :param kp: proportional gain k_p (N m/rad), >= 0.
     :param kd: derivative gain k_d (N m s/rad), >= 0.

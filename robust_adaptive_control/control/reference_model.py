@@ -1,7 +1,7 @@
 """
 Second-order reference model of the single-joint MRAC, integrated at the control rate.
 
-Source: CONTROL_SPEC.md section 2.1 and 3: ``thm'' + a1 thm' + a0 thm = b r(t)``, integrated by
+Source: docs/theory.md section 2.1 and 3: ``thm'' + a1 thm' + a0 thm = b r(t)``, integrated by
 classic RK4 over ``[t, t + dt]`` driven by the continuous command r (evaluated at t, t + dt/2
 and t + dt), not by a held sample.
 """

@@ -46,7 +46,7 @@ def make_law(name: str, model: str, **config: Any) -> ControlLaw:
         switches to the underactuated case when an actuator fails, 3-link arms).
     :param model: ``'arm'`` (planar arm) or ``'joint'`` (single space joint).
     :param config: constructor keywords of the law; for the arm laws ``nominal`` defaults to
-        the nominal data of spec 4.1 (joint 3 passive). The Cartesian law uses the plain-float
+        the nominal data of theory 4.1 (joint 3 passive). The Cartesian law uses the plain-float
         fast path for 3 links and the numpy implementation otherwise.
     :return: the law (see :class:`.ControlLaw`).
     :raises ValueError: for an unknown name or model, a combination that does not exist (e.g.

@@ -268,7 +268,7 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     the measured angle and rate: their error is zero now and the model itself converges back to
     the reference command, so no blend is needed (None is returned). Arm laws get a
     :class:`Rejoin` from the tip position and velocity of the nominal arm (link lengths are
-    exact, spec 1.4) to the planned reference.
+    exact, theory 1.4) to the planned reference.
 
     :param law: the law in use (``nominal``/``design`` arm, or ``model``).
     :param t: resume time (s).

@@ -1,7 +1,7 @@
 """
 Closed-form 3-link planar arm in plain Python floats: the 1 kHz hot path.
 
-Source: CONTROL_SPEC.md section 1.1 (closed form for n = 3) and 1.2-1.3. On 3x3 problems numpy's
+Source: docs/theory.md section 1.1 (closed form for n = 3) and 1.2-1.3. On 3x3 problems numpy's
 per-call overhead dominates, so these functions work on floats and tuples; the vectorised
 :mod:`.planar_arm` functions are their test oracle (``test/test_arm3.py``).
 """
@@ -54,7 +54,7 @@ class Arm3:
                 self.k33 + ac23 + cc3, self.k22 + 2.0 * cc3, self.k33 + cc3, self.k33)
 
     def bias(self, q2: float, q3: float, w1: float, w2: float, w3: float) -> Vec3:
-        """h(q, q') plus viscous friction (N m); closed form of spec 1.1."""
+        """h(q, q') plus viscous friction (N m); closed form of theory 1.1."""
         bs2 = self.B * sin(q2)
         as23 = self.A * sin(q2 + q3)
         cs3 = self.Cc * sin(q3)

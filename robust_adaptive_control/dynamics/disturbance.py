@@ -1,4 +1,4 @@
-"""Seeded, piecewise-constant, bounded disturbance (CONTROL_SPEC.md section 3)."""
+"""Seeded, piecewise-constant, bounded disturbance (docs/theory.md section 3)."""
 
 from __future__ import annotations
 

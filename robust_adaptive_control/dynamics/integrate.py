@@ -1,4 +1,4 @@
-"""Model-agnostic fixed-step integrators with the input held over the step (spec 3)."""
+"""Model-agnostic fixed-step integrators with the input held over the step (theory 3)."""
 
 from __future__ import annotations
 
@@ -32,5 +32,5 @@ def rk4_step(f: RHS, t: float, x: Array, u: Any, dt: float, params: Any = None) 
 
 
 def euler_step(x: Array, xdot: Array, dt: float) -> Array:
-    """Forward Euler update x + dt x' (used for the adaptive estimates, spec 3)."""
+    """Forward Euler update x + dt x' (used for the adaptive estimates, theory 3)."""
     return np.asarray(x, dtype=float) + dt * np.asarray(xdot, dtype=float)

@@ -1,7 +1,7 @@
 """
 Planar n-link serial arm with passive (free-swinging) joints: the vectorised reference model.
 
-Source: CONTROL_SPEC.md section 1.1-1.3 (after Shin & Lee, Electronics Letters). The arm moves in
+Source: docs/theory.md section 1.1-1.3 (after Shin & Lee, Electronics Letters). The arm moves in
 a horizontal plane (G = 0), joint angles are relative, the task vector is the tip position
 ``p = (x, y)``. These numpy functions are the test oracle; :mod:`.arm3` holds the fast plain-float
 closed forms used on the 1 kHz hot paths.
@@ -119,7 +119,7 @@ class PlanarArmParams:
 
     @property
     def kappa(self) -> float:
-        """Percussion ratio of the last link, m lc l / (I + m lc^2) (spec 1.3)."""
+        """Percussion ratio of the last link, m lc l / (I + m lc^2) (theory 1.3)."""
         m, lc, length, inertia = self.masses[-1], self.com[-1], self.lengths[-1], self.inertias[-1]
         return m * lc * length / (inertia + m * lc * lc)
 
@@ -164,7 +164,7 @@ def passive_mask(value: Sequence[Any], n: int) -> tuple[bool, ...]:
 
 
 def default_arm() -> PlanarArmParams:
-    """Real data of the task arm (spec 4.1): three uniform 0.5 m rods, joint 3 passive."""
+    """Real data of the task arm (theory 4.1): three uniform 0.5 m rods, joint 3 passive."""
     lengths = (0.5, 0.5, 0.5)
     masses = (1.0, 0.8, 0.5)
     return PlanarArmParams(
@@ -173,7 +173,7 @@ def default_arm() -> PlanarArmParams:
         passive=(False, False, True))
 
 
-# Nominal-model patterns of spec 4.1 / 3.1: (mass factors, inertia factors) on the real data.
+# Nominal-model patterns of theory 4.1 / 3.1: (mass factors, inertia factors) on the real data.
 NOMINAL_PATTERNS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     'default': ((1.2, 0.8, 1.2), (0.8, 1.2, 0.8)),
     'exact': ((1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
@@ -186,7 +186,7 @@ NOMINAL_PATTERNS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
 
 
 def nominal_arm(pattern: str = 'default', real: PlanarArmParams | None = None) -> PlanarArmParams:
-    """Nominal (controller-side) data: the real data scaled by a named pattern of spec 4.1."""
+    """Nominal (controller-side) data: the real data scaled by a named pattern of theory 4.1."""
     if pattern not in NOMINAL_PATTERNS:
         raise ValueError(
             f'unknown nominal pattern {pattern!r}; choose one of {sorted(NOMINAL_PATTERNS)}')
@@ -209,13 +209,13 @@ def absolute_angles(q: Array) -> Array:
 
 
 def forward_kinematics(params: PlanarArmParams, q: Array) -> Array:
-    """Tip position p = sum_a l_a e(th_a) (m), shape (2,) (spec 1.2)."""
+    """Tip position p = sum_a l_a e(th_a) (m), shape (2,) (theory 1.2)."""
     th = absolute_angles(q)
     return _e(th) @ np.asarray(params.lengths)
 
 
 def jacobian(params: PlanarArmParams, q: Array) -> Array:
-    """Tip Jacobian J, J[:, k] = sum_{a>=k} l_a n(th_a) (m/rad), shape (2, n) (spec 1.2)."""
+    """Tip Jacobian J, J[:, k] = sum_{a>=k} l_a n(th_a) (m/rad), shape (2, n) (theory 1.2)."""
     th = absolute_angles(q)
     cols = _n(th) * np.asarray(params.lengths)
     return np.cumsum(cols[:, ::-1], axis=1)[:, ::-1]
@@ -236,7 +236,7 @@ def _com_lever(params: PlanarArmParams, i: int) -> Array:
 
 
 def com_jacobian(params: PlanarArmParams, q: Array, i: int) -> Array:
-    """Linear Jacobian of the centre of mass of link i, shape (2, n) (spec 1.1)."""
+    """Linear Jacobian of the centre of mass of link i, shape (2, n) (theory 1.1)."""
     th = absolute_angles(q)
     n = params.n
     cols = _n(th[: i + 1]) * _com_lever(params, i)
@@ -246,7 +246,7 @@ def com_jacobian(params: PlanarArmParams, q: Array, i: int) -> Array:
 
 
 def mass_matrix(params: PlanarArmParams, q: Array) -> Array:
-    """Joint-space inertia M(q) (kg m^2), shape (n, n) (spec 1.1)."""
+    """Joint-space inertia M(q) (kg m^2), shape (n, n) (theory 1.1)."""
     n = params.n
     m_mat = np.zeros((n, n))
     for i in range(n):
@@ -258,7 +258,7 @@ def mass_matrix(params: PlanarArmParams, q: Array) -> Array:
 
 
 def coriolis_vector(params: PlanarArmParams, q: Array, qd: Array) -> Array:
-    """Velocity-product torques h(q, q') = C(q, q') q' (N m), shape (n,) (spec 1.1)."""
+    """Velocity-product torques h(q, q') = C(q, q') q' (N m), shape (n,) (theory 1.1)."""
     th = absolute_angles(q)
     w = absolute_angles(qd)
     h = np.zeros(params.n)
@@ -297,17 +297,17 @@ def forward_dynamics(params: PlanarArmParams, q: Array, qd: Array, tau_a: Array,
 
 
 def disturbance_gain(params: PlanarArmParams, q: Array) -> Array:
-    """D = J M^{-1} (m x n): tip acceleration per unit joint disturbance (spec 1.3)."""
+    """D = J M^{-1} (m x n): tip acceleration per unit joint disturbance (theory 1.3)."""
     return np.linalg.solve(mass_matrix(params, q).T, jacobian(params, q).T).T
 
 
 def decoupling_matrix(params: PlanarArmParams, q: Array) -> Array:
-    """D_a = J M^{-1} S^T (m x r), the decoupling matrix of spec 1.3."""
+    """D_a = J M^{-1} S^T (m x r), the decoupling matrix of theory 1.3."""
     return disturbance_gain(params, q)[:, list(params.active)]
 
 
 def decoupling_matrix_schur(params: PlanarArmParams, q: Array) -> Array:
-    """D_a = Jbar Mbar_a^{-1} through the Schur complement (spec 1.3); equals the other form."""
+    """D_a = Jbar Mbar_a^{-1} through the Schur complement (theory 1.3); equals the other form."""
     act, pas = list(params.active), list(params.passive_indices)
     m_mat, jac = mass_matrix(params, q), jacobian(params, q)
     if not pas:
@@ -321,7 +321,7 @@ def decoupling_matrix_schur(params: PlanarArmParams, q: Array) -> Array:
 
 
 def drift(params: PlanarArmParams, q: Array, qd: Array) -> Array:
-    """Drift b = J' q' - J M^{-1} (h + G + F q') (m/s^2), shape (m,) (spec 1.3)."""
+    """Drift b = J' q' - J M^{-1} (h + G + F q') (m/s^2), shape (m,) (theory 1.3)."""
     acc = np.linalg.solve(mass_matrix(params, q), bias_forces(params, q, qd))
     return jdot_qdot(params, q, qd) - jacobian(params, q) @ acc
 
@@ -336,7 +336,7 @@ def det_decoupling_closed_form(params: PlanarArmParams, q: Array) -> float:
     """
     Closed-form det D_a of the 3-link arm, joint 3 passive: l1 l2 (1 - kappa) sin q2 / det Mbar_a.
 
-    Spec 1.3 ("singular set of the task arm"); used to cross-check the general code.
+    Theory 1.3 ("singular set of the task arm"); used to cross-check the general code.
     """
     if params.n != 3 or params.passive != (False, False, True):
         raise ValueError('the closed form holds for the 3-link arm with only joint 3 passive')

@@ -1,7 +1,7 @@
 """
 Simulated plants stepped at a fixed rate: one code path for the simulator node and headless runs.
 
-Protocol of CONTROL_SPEC.md section 3: the command is held over ``[t_k, t_k+1)``, the plant is
+Protocol of docs/theory.md section 3: the command is held over ``[t_k, t_k+1)``, the plant is
 integrated by RK4, time is ``t_k = k dt`` from the integer step count (never accumulated), and
 the disturbance is piecewise constant. Commands carry one value per joint that is active by
 design (the ros2_control forward-command convention); a passive joint, or one whose actuator
@@ -154,7 +154,7 @@ class ArmPlant:
 
 class JointPlant:
     """
-    Single space-manipulator joint with friction and an input disturbance (spec 2.1).
+    Single space-manipulator joint with friction and an input disturbance (theory 2.1).
 
     :param params: real joint data.
     :param th0: initial angle (rad).

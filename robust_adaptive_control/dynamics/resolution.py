@@ -28,7 +28,7 @@ _SAMPLES = 24
 
 def fastest_arm_rate(params: PlanarArmParams) -> float:
     """
-    The fastest decay rate of the arm's friction modes, over its configurations (1/s).
+    Return the fastest decay rate of the arm's friction modes over its configurations (1/s).
 
     The largest generalised eigenvalue of (F, M(q)), F = diag(friction), over a grid of the
     relative angles q2..qn (M does not depend on q1); 0 without friction.
@@ -53,7 +53,7 @@ def fastest_arm_rate(params: PlanarArmParams) -> float:
 
 
 def fastest_joint_rate(params: SpaceJointParams) -> float:
-    """The largest |root| of s^2 + (alpha1 + beta f_v) s + alpha0, the joint's own modes (1/s)."""
+    """Return the largest |root| of s^2 + (alpha1 + beta f_v) s + alpha0 (1/s)."""
     damping = params.alpha1 + params.beta * params.f_v
     return float(np.abs(np.roots([1.0, damping, params.alpha0])).max())
 

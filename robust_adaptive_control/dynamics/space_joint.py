@@ -1,9 +1,9 @@
 """
-Single space-manipulator joint with unknown friction (CONTROL_SPEC.md section 2.1, [LLHM]).
+Single space-manipulator joint with unknown friction (docs/theory.md section 2.1, [LLHM]).
 
 Plant: ``th'' + alpha1 th' + alpha0 th = beta (u - f(th') + d)`` with the friction
 ``f(w) = f_v w + f_c sgn(w)``, ``sgn(0) = 0``. Friction is evaluated inside every RK4 stage from
-that stage's velocity (spec 3); the input u and disturbance d are held over the step.
+that stage's velocity (theory 3); the input u and disturbance d are held over the step.
 """
 
 from __future__ import annotations
@@ -85,6 +85,6 @@ def rk4_step(params: SpaceJointParams, th: float, w: float, u: float, d: float,
 
 
 def ideal_gains(params: SpaceJointParams, a0: float, a1: float, b: float) -> tuple[float, ...]:
-    """k* = (b / beta, (alpha0 - a0) / beta, (alpha1 - a1) / beta) of spec 2.2."""
+    """k* = (b / beta, (alpha0 - a0) / beta, (alpha1 - a1) / beta) of theory 2.2."""
     beta = params.beta
     return (b / beta, (params.alpha0 - a0) / beta, (params.alpha1 - a1) / beta)

@@ -121,11 +121,13 @@ TABLE = [
               read_only=True),
     ParamSpec('arm.torque_limit', [50.0, 50.0], 'arm: saturation |tau| <= limit per actuated '
               'joint, in joint order (N m)', constraints='one value > 0 per actuated joint'),
-    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths), 'arm: link lengths l_i (m), in [0.001, 100]',
+    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths),
+              'arm: link lengths l_i (m), in [0.001, 100]',
               read_only=True),
     ParamSpec('arm.com', list(_NOMINAL.com), 'arm: distances joint i to centre of mass of link '
               'i, lc_i (m)', read_only=True),
-    ParamSpec('arm.masses', list(_NOMINAL.masses), 'arm: nominal link masses mhat_i (kg), in [0.001, 1e5]',
+    ParamSpec('arm.masses', list(_NOMINAL.masses),
+              'arm: nominal link masses mhat_i (kg), in [0.001, 1e5]',
               read_only=True),
     ParamSpec('arm.inertias', list(_NOMINAL.inertias), 'arm: nominal link inertias about the '
               'centre of mass Ihat_i (kg m^2), in [1e-10, 1e8]', read_only=True),

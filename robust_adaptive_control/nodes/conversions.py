@@ -2,7 +2,7 @@
 Message <-> plain-value conversions for every node: the only code that touches message fields.
 
 Values travel as tuples of floats (SI units, radians) and times as integer nanoseconds
-(``*_ns``, STYLE.md section 2); ``numpy.asarray`` turns a tuple into an array where a caller needs
+(``*_ns``); ``numpy.asarray`` turns a tuple into an array where a caller needs
 one. Hot paths (1 kHz) build one message at start-up with ``*_message()`` and then update it in
 place with ``fill_*()`` before each ``publish``: no message is allocated per step.
 """

@@ -3,7 +3,7 @@ Table-driven ROS parameters and the Jazzy ``main()`` shared by every node of the
 
 A node lists its parameters once, as a table of :class:`ParamSpec` rows (name, default,
 description with unit, read-only flag, inclusive range), the hand-written equivalent of a
-generate_parameter_library YAML (STYLE.md section 3). :class:`ValidatedParameters` declares the
+generate_parameter_library YAML. :class:`ValidatedParameters` declares the
 table with full descriptors, builds the node's configuration object from the values (the builder
 raises ``ValueError`` with a sentence), refuses any later set that would not build, with that
 sentence as the reason, and hands accepted changes to the node after they are stored.
@@ -173,7 +173,8 @@ def spin_forever(node: Node, executor: Executor, period: float = 0.1) -> None:
     """
     Spin ``executor`` until ``node``'s context shuts down, always with a finite timeout.
 
-    A finite ``timeout_sec`` keeps the EventsExecutor responsive to shutdown (ENVIRONMENT.md).
+    A finite ``timeout_sec`` keeps the EventsExecutor responsive to shutdown (measured with
+    this rclpy build).
 
     :param period: longest wait per ``spin_once`` (s).
     """
@@ -247,7 +248,7 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
          spin: Callable[[NodeT, Executor], None] = spin_forever,
          restore_signals: bool = True) -> int:
     """
-    Run a node: the Jazzy ``main()`` of STYLE.md 1.6, with a clean shutdown on Ctrl-C or SIGTERM.
+    Run a node: the usual Jazzy ``main()``, with a clean shutdown on Ctrl-C or SIGTERM.
 
     SIGINT and SIGTERM only set a stop flag (rclpy's own handlers are off): spin loops check
     :func:`running` and return, and only then is the node destroyed and the context shut down.

@@ -5,7 +5,7 @@ A thin wrapper over :class:`robust_adaptive_control.recording.bag_writer.BagWrit
 subscribed as soon as discovery shows a publisher, with a QoS adapted to the publishers (as
 rosbag2 does), and the serialized bytes are queued for a writing thread
 (:class:`~robust_adaptive_control.recording.bag_writer.BackgroundBagWriter`), so a slow disk
-never stalls the subscriptions (RECORDING_NOTES.md 3-5). Log and publish time are
+never stalls the subscriptions (docs/recording.md). Log and publish time are
 ``time.time_ns()`` in the callback: the EventsExecutor of this rclpy build cannot call a
 callback that also takes the message info.
 """

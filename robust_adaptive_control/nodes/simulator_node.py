@@ -67,7 +67,7 @@ MODES = ('realtime', 'lockstep')
 TIMEOUT_POLICIES = ('brake', 'zero')
 ANSWER_RING = 1024  # published states whose publish time is kept for the latency of their answer
 
-# Spec 1.6 initial configuration of the default run, at full precision: IK of the tip point
+# Theory 1.6 initial configuration of the default run, at full precision: IK of the tip point
 # p0 = p_d(0) + (0.05, -0.05) = (0.25, -0.05) m with q3 = pi/2 and elbow +1 for the default arm
 # (L = |l2 + l3 e^{i q3}| = 0.5 sqrt 2, beta = pi/4, gam = acos((|p0|^2 - l1^2 - L^2) / (2 l1 L)),
 # q1 = atan2(p0_y, p0_x) - atan2(L sin gam, l1 + L cos gam), q2 = gam - beta). Equal to
@@ -110,7 +110,8 @@ def parameter_table() -> list[ParamSpec]:
                   'joint (single space-manipulator joint with friction, '
                   'Liu et al.)', read_only=True, constraints='one of: arm, joint'),
         ParamSpec('arm.link_lengths', list(arm.lengths),
-                  'link lengths l_i (m), each in [0.001, 100]; their number is the number of joints n',
+                  'link lengths l_i (m), each in [0.001, 100]; their number is the number of '
+                  'joints n',
                   read_only=True),
         ParamSpec('arm.com', list(arm.com),
                   'distance from joint i to the centre of mass of link i, along the link (m), '
@@ -125,8 +126,9 @@ def parameter_table() -> list[ParamSpec]:
                   'joint, or a list of 1-based joint numbers; at least one joint stays active',
                   read_only=True, dynamic_typing=True),
         ParamSpec('arm.friction', [0.0] * n,
-                  'viscous friction per joint (N m s/rad), each in [0, 1e4]; the fastest friction mode '
-                  'times the step must be at most 1 (docs/simulator.md)', read_only=True),
+                  'viscous friction per joint (N m s/rad), each in [0, 1e4]; the fastest '
+                  'friction mode times the step must be at most 1 (docs/simulator.md)',
+                  read_only=True),
         ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(n)],
                   'JointState names, one per joint, unique', read_only=True),
         ParamSpec('arm.effort_limits', [DEFAULT_EFFORT_LIMIT['arm']] * n,
@@ -151,7 +153,8 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('joint.beta', 70.0, 'input gain, 1/inertia (1/(kg m^2)), in [1e-6, 1e6]; the '
                   'fastest mode (alpha1 + beta f_v) times the step at most 1',
                   read_only=True),
-        ParamSpec('joint.f_v', 1.6, 'viscous friction f_v (N m s/rad), in [0, 1e4]', read_only=True),
+        ParamSpec('joint.f_v', 1.6, 'viscous friction f_v (N m s/rad), in [0, 1e4]',
+                  read_only=True),
         ParamSpec('joint.f_c', 0.5, 'Coulomb friction f_c (N m), in [0, 1e4]', read_only=True),
         ParamSpec('joint.joint_name', 'joint1', 'JointState name of the joint',
                   read_only=True),
@@ -177,7 +180,7 @@ def parameter_table() -> list[ParamSpec]:
                   'add the piecewise-constant random joint disturbance of the paper runs '
                   '(applied at start and at each ~/reset)'),
         ParamSpec('disturbance.d_max', 0.1,
-                  'disturbance bound per joint (N m); the spec uses 0.1 for the arm, 0.2 for '
+                  'disturbance bound per joint (N m); the paper runs use 0.1 for the arm, 0.2 '
                   'the joint (applied at start and at each ~/reset)', range=(0.0, 1000.0)),
         ParamSpec('disturbance.seed', 0,
                   'seed of numpy.random.default_rng for the disturbance (applied at start and '

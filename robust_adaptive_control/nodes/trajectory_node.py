@@ -81,7 +81,7 @@ from visualization_msgs.msg import MarkerArray
 
 NODE_NAME = 'trajectory'
 MODES = ('circle', 'sine')
-SINE_RUN_TIME = 150.0  # s, spec 4.2: the single-joint run, the sine's end for exit_when_done
+SINE_RUN_TIME = 150.0  # s, theory 4.2: the single-joint run, the sine's end for exit_when_done
 DIAGNOSTICS_PERIOD = 1.0  # s, steady clock: the status is published even while sim time stops
 MARKER_SAMPLES = 360  # points per marker circle (1 deg apart)
 MARKER_WIDTH = 0.005  # m, LINE_STRIP line width

@@ -1,7 +1,7 @@
 """
 Circular task-space reference with rest-to-rest quintic timing, and smooth reference switching.
 
-Source: CONTROL_SPEC.md section 1.6 (after Shin & Lee: circle of radius R about c, "once"; the
+Source: docs/theory.md section 1.6 (after Shin & Lee: circle of radius R about c, "once"; the
 quintic timing is our [choice]). A reference is any callable ``ref(t) -> (p, pd, pdd)`` that
 returns three 2-tuples of plain floats (m, m/s, m/s^2); :func:`circle_reference` and the
 callables built here are cheap enough for a 1 kHz loop, and :func:`circle_samples` is the
@@ -42,7 +42,7 @@ def _finite(value: float, name: str, unit: str) -> float:
 @dataclass(frozen=True)
 class CircleParams:
     """
-    Desired circle of spec 1.6, traversed ``laps`` times, rest to rest.
+    Desired circle of theory 1.6, traversed ``laps`` times, rest to rest.
 
     :param center: circle centre c (x, y) (m).
     :param radius: circle radius R (m), > 0.
@@ -104,7 +104,7 @@ def quintic(tau: float) -> tuple[float, float, float]:
 
 def circle_reference(params: CircleParams, t: float) -> RefSample:
     """
-    Desired tip position, velocity and acceleration on the circle at time ``t`` (spec 1.6).
+    Desired tip position, velocity and acceleration on the circle at time ``t`` (theory 1.6).
 
     ``phi = phi_0 + 2 pi laps sigma(t / (laps T))``, ``p = c + R e(phi)``,
     ``p' = R phi' n(phi)``, ``p'' = R phi'' n(phi) - R phi'^2 e(phi)``. Before 0 and after the

@@ -1,9 +1,9 @@
 """
 Re-plan the remaining circle after an actuator failure changes the active/passive split.
 
-Source: CONTROL_SPEC.md section 1.5 (Step 3: a path is safe only if every sample lies in the
+Source: docs/theory.md section 1.5 (Step 3: a path is safe only if every sample lies in the
 nonsingular region of the split's singularity map) applied to the split left after a failure
-(issue 7). :func:`replan_after_failure` checks the REMAINING path, from the failure time to the
+. :func:`replan_after_failure` checks the REMAINING path, from the failure time to the
 end of the motion, against the cached map of the new split (:func:`..singularity.
 get_singularity_map`) and, if the path is no longer safe, applies the configured policy:
 
@@ -19,7 +19,7 @@ transition) is itself outside the nonsingular region, or fewer than two actuator
 action is ``'brake'``: no Cartesian task is safe, the controller drops the tip task and damps the
 working joints to rest (:class:`..control.failover.FailoverLaw`), and the reference comes to
 rest as for a stop. The free joint drifts through singular configurations at such points
-(spec 1.5, Step 2), so tracking there would only postpone a divergence.
+(theory 1.5, Step 2), so tracking there would only postpone a divergence.
 
 Every outcome carries one sentence naming the failed joint and what was wrong, so that a node can
 log it and a headless run can report it.
@@ -126,7 +126,7 @@ def failed_joints_phrase(nominal: PlanarArmParams, passive_mask: Sequence[bool])
 
 def remaining_path_check(smap: SingularityMap, plan: Plan, t_now: float) -> PathCheck:
     """
-    Step 3 of spec 1.5 on the rest of ``plan``: samples from ``t_now`` to the end of the motion.
+    Step 3 of theory 1.5 on the rest of ``plan``: samples from ``t_now`` to the end of the motion.
 
     :param smap: the new split's map.
     :param plan: the plan streamed now.

@@ -1,7 +1,7 @@
 """
 Inverse kinematics of the 3-link planar arm and vectorised forward kinematics.
 
-Source: CONTROL_SPEC.md section 1.6 (initial state: IK for a tip point with the passive angle
+Source: docs/theory.md section 1.6 (initial state: IK for a tip point with the passive angle
 given) and 1.2 (tip position). The IK works on plain floats; :func:`forward_kinematics_batch` is
 the numpy version used on joint grids (singularity maps) and as a test oracle.
 """
@@ -42,7 +42,7 @@ def inverse_kinematics_3link(params: PlanarArmParams, p: Sequence[float], q3: fl
 
     Links 2 and 3 with ``q3`` fixed act as one rigid link of length
     ``L = |l2 + l3 e^{i q3}|`` at angle ``beta`` to link 2; the two-link law of cosines then
-    gives ``gam = q2 + beta`` (spec 1.6)::
+    gives ``gam = q2 + beta`` (theory 1.6)::
 
         gam = elbow * acos((|p|^2 - l1^2 - L^2) / (2 l1 L))
         q1  = atan2(p_y, p_x) - atan2(L sin gam, l1 + L cos gam),   q2 = gam - beta
@@ -86,7 +86,7 @@ def inverse_kinematics_3link(params: PlanarArmParams, p: Sequence[float], q3: fl
 def initial_configuration(params: PlanarArmParams, p0: Sequence[float], q3: float = pi / 2,
                           elbow: int = 1) -> Joint3:
     """
-    Solve spec 1.6 for the initial joint angles: IK of ``p0`` with passive angle ``q3 = pi/2``.
+    Solve theory 1.6 for the initial joint angles: IK of ``p0`` with passive angle ``q3 = pi/2``.
 
     The arm starts at rest there; with the default data and ``p0 = p_d(0) + (0.05, -0.05)``
     = (0.25, -0.05) m this gives ``q0 = (-2.58014, 2.10548, 1.57080)`` rad.
@@ -103,7 +103,7 @@ def initial_configuration(params: PlanarArmParams, p0: Sequence[float], q3: floa
 
 def forward_kinematics_batch(params: PlanarArmParams, q: ArrayLike) -> NDArray[np.float64]:
     """
-    Tip positions ``p = sum_a l_a e(th_a)`` for many configurations at once (spec 1.2).
+    Tip positions ``p = sum_a l_a e(th_a)`` for many configurations at once (theory 1.2).
 
     :param params: arm data (n links, lengths in m).
     :param q: joint angles (rad), shape (..., n).

@@ -1,7 +1,7 @@
 """
 The reference a trajectory streams: a checked start, checked run-time changes, smooth switching.
 
-Source: CONTROL_SPEC.md section 1.5 (Step 3: a circle is accepted only if every sample lies in
+Source: docs/theory.md section 1.5 (Step 3: a circle is accepted only if every sample lies in
 the nonsingular region) and 1.6 (circle timing), 2.1 (sine command). A :class:`Plan` is an
 immutable description of what is streamed; :func:`plan_circle` / :func:`plan_sine` start one and
 :func:`change_plan` returns the next plan after a geometry change, or the reason it is refused,
@@ -112,7 +112,7 @@ def make_sine_reference(params: SineParams, t_start: float = 0.0) -> Reference:
 
 def plan_circle(params: CircleParams, t_start: float, smap: RegionMap) -> Verdict:
     """
-    Start a circle at ``t_start`` if it stays in the nonsingular region (spec 1.5 Step 3).
+    Start a circle at ``t_start`` if it stays in the nonsingular region (theory 1.5 Step 3).
 
     :param params: circle geometry and timing.
     :param t_start: start of the motion (s); before it the tip rests at the start point.

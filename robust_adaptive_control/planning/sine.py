@@ -1,8 +1,8 @@
 """
 Sinusoidal command r(t) = A sin(omega t) for the single-joint reference model.
 
-Source: CONTROL_SPEC.md section 2.1 and 4.2 (after Liu et al.: r = sin(0.05 pi t); omega is a
-parameter, see spec 7.5). :func:`sine_reference` returns plain floats for the 1 kHz loop;
+Source: docs/theory.md section 2.1 and 4.2 (after Liu et al.: r = sin(0.05 pi t); omega is a
+parameter, see theory 7.5). :func:`sine_reference` returns plain floats for the 1 kHz loop;
 :func:`sine_samples` is the vectorised numpy version.
 """
 

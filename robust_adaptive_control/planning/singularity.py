@@ -1,7 +1,7 @@
 """
 Dynamic-singularity map of an underactuated planar arm and the singularity-free path check.
 
-Source: CONTROL_SPEC.md section 1.5 (Steps 1-3, after Shin & Lee: "dynamically singular" where
+Source: docs/theory.md section 1.5 (Steps 1-3, after Shin & Lee: "dynamically singular" where
 ``g(q) = |det(D_a D_a^T)|`` falls below ``eps_d``) and 1.3 (``D_a = J M^{-1} S^T``).
 
 Step 1 evaluates g on a joint grid: a vectorised closed form for 3-link arms (any active/passive
@@ -81,8 +81,8 @@ def _j_adjugate(arm: Arm3, c2: Array, s2: Array, c3: Array,
     """
     Rows of ``J adj(M)`` and ``det M`` at q1 = 0 from cosines and sines of q2, q3 (broadcast).
 
-    ``D = J M^{-1} = J adj(M) / det M``; M is the closed form of spec 1.1, adj(M) its cofactor
-    matrix (M symmetric), J the tip Jacobian of spec 1.2 with th1 = 0.
+    ``D = J M^{-1} = J adj(M) / det M``; M is the closed form of theory 1.1, adj(M) its cofactor
+    matrix (M symmetric), J the tip Jacobian of theory 1.2 with th1 = 0.
     """
     c23, s23 = c2 * c3 - s2 * s3, s2 * c3 + c2 * s3
     bc2, ac23, cc3 = arm.B * c2, arm.A * c23, arm.Cc * c3
@@ -123,7 +123,7 @@ def _gram_det_cs(arm: Arm3, active: tuple[int, ...], c2: Array, s2: Array, c3: A
 
 def decoupling_matrix_3link(params: PlanarArmParams, q: ArrayLike) -> Array:
     """
-    Vectorised ``D_a = J M^{-1} S^T`` of a 3-link arm (spec 1.3) for any active/passive split.
+    Vectorised ``D_a = J M^{-1} S^T`` of a 3-link arm (theory 1.3) for any active/passive split.
 
     :param params: 3-link arm data.
     :param q: joint angles (rad), shape (..., 3).
@@ -145,7 +145,7 @@ def decoupling_matrix_3link(params: PlanarArmParams, q: ArrayLike) -> Array:
 
 def gram_det(params: PlanarArmParams, q: ArrayLike) -> float:
     """
-    ``g(q) = |det(D_a D_a^T)|`` at one configuration, from the general n-link model (spec 1.5).
+    ``g(q) = |det(D_a D_a^T)|`` at one configuration, from the general n-link model (theory 1.5).
 
     :param params: arm data (any n).
     :param q: joint angles (rad), shape (n,).
@@ -199,7 +199,7 @@ def grid_axis(resolution_deg: float) -> Array:
 @dataclass(frozen=True, eq=False)
 class SingularityMap:
     """
-    Joint-space singular set and Cartesian radius regions of a planar arm (spec 1.5).
+    Joint-space singular set and Cartesian radius regions of a planar arm (theory 1.5).
 
     :param params: arm data the map was computed with (the planner's nominal data).
     :param key: cache key (hash of the data below that the map depends on).
@@ -353,7 +353,7 @@ def compute_singularity_map(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_
                             resolution_deg: float = DEFAULT_RESOLUTION_DEG,
                             bin_width: float = DEFAULT_BIN_WIDTH) -> SingularityMap:
     """
-    Compute Steps 1 and 2 of spec 1.5 (uncached).
+    Compute Steps 1 and 2 of theory 1.5 (uncached).
 
     :param params: arm data, normally the planner's nominal data; r >= 2 active joints.
     :param eps_d: threshold: q is dynamically singular if g(q) <= eps_d.
@@ -537,7 +537,7 @@ def get_singularity_map(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_D,
 @dataclass(frozen=True, eq=False)
 class OccupancyMap:
     """
-    Cartesian occupancy grid of spec 1.5's general fallback (full joint grid, q1 included).
+    Cartesian occupancy grid of theory 1.5's general fallback (full joint grid, q1 included).
 
     :param params: arm data.
     :param eps_d: singularity threshold on g.
@@ -631,7 +631,7 @@ class RegionMap(Protocol):
 @dataclass(frozen=True)
 class PathCheck:
     """
-    Verdict of Step 3 of spec 1.5.
+    Verdict of Step 3 of theory 1.5.
 
     :param ok: True if every sample lies in a nonsingular bin (cell).
     :param reason: one human sentence: why the path is accepted or where it fails.
@@ -666,7 +666,7 @@ def _as_path(points: ArrayLike, times: ArrayLike | None) -> tuple[Array, Array |
 
 def check_path(smap: RegionMap, points: ArrayLike, times: ArrayLike | None = None) -> PathCheck:
     """
-    Step 3 of spec 1.5: accept the path only if every sample is in a nonsingular bin.
+    Step 3 of theory 1.5: accept the path only if every sample is in a nonsingular bin.
 
     :param smap: a :class:`SingularityMap` (or :class:`OccupancyMap`).
     :param points: path samples in time order (m), shape (N, 2); sample densely (the bins are

@@ -5,7 +5,7 @@ A bag is a folder ``<name>/`` with ``<name>_0.mcap`` (profile ``ros2``, ``ros2ms
 ``cdr`` channels carrying the ``offered_qos_profiles`` and ``topic_type_hash`` metadata) and,
 written at close, ``metadata.yaml`` plus a ``rosbag2`` metadata record inside the MCAP file: what
 ros2/rosbag2@jazzy ``rosbag2_storage_mcap/src/mcap_storage.cpp`` and
-``rosbag2_storage/include/rosbag2_storage/yaml.hpp`` write (RECORDING_NOTES.md sections 2 and 3).
+``rosbag2_storage/include/rosbag2_storage/yaml.hpp`` write (docs/recording.md).
 Messages are serialized CDR bytes; the writer never deserializes them.
 """
 
@@ -384,7 +384,7 @@ class BagWriter:
         Close the open chunk and flush it to the operating system (not fsync).
 
         Call it every 0.1 to 0.25 s while recording: a process killed then loses at most that
-        much (RECORDING_NOTES.md section 4).
+        much (docs/recording.md).
 
         :raises BagError: the bag is closed, or the write failed (disk full).
         """

@@ -3,7 +3,7 @@ Message definitions (MCAP schemas) and type hashes of ROS 2 message types, as ro
 
 Source: ros2/rosbag2@jazzy ``rosbag2_cpp/src/rosbag2_cpp/message_definitions/
 local_message_definition_source.cpp`` (``get_full_text``) and
-``docs/message_definition_encoding.md``; the rules are summarised in RECORDING_NOTES.md section 1.
+``docs/message_definition_encoding.md``; docs/recording.md summarises the rules.
 The text is the root ``.msg`` file verbatim, then each dependency once, depth-first, with its
 dependencies sorted, each after a line of 80 ``=`` and a ``MSG: <pkg>/<Type>`` line. Where a
 ``.msg`` file is missing anywhere in the tree, rosbag2 falls back to the ``.idl`` files

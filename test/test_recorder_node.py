@@ -26,6 +26,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
 from robust_adaptive_control.nodes.recorder_node import DEFAULT_TOPICS
+from robust_adaptive_control.nodes.recorder_node import drain
 from robust_adaptive_control.nodes.recorder_node import message_class
 from robust_adaptive_control.nodes.recorder_node import RecorderNode
 from robust_adaptive_control.nodes.recorder_node import TABLE
@@ -302,6 +303,26 @@ def private_probe():
         executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown(context=context)
         remove_dead_shm(own)
+
+
+def test_drain_takes_every_message_dds_still_holds(make_node, executor, spin, tmp_path):
+    # What a stop does first: messages that arrived but were not taken yet (a recorder behind
+    # on a busy machine) are written, not dropped with the DDS queue.
+    recorder = make_node(RecorderNode, parameter_overrides=overrides(tmp_path / 'bag'))
+    probe = Probe(make_node)
+    spin(executor, lambda: len(recorder.subscribed_topics) == 2 and probe.matched(),
+         message='recorder did not subscribe')
+    settle(executor, 0.3)
+    held = 300
+    for i in range(held):  # nobody spins: they wait in the recorder's readers
+        probe.publish(i)
+    assert recorder.received == 0
+    assert drain(executor, recorder) == 2 * held
+    assert recorder.message_counts == {'/joint_states': held, '/controller/state': held}
+    # With nothing left, the drain ends after its idle time.
+    assert drain(executor, recorder, idle=0.05) == 0
+    recorder.close()
+    check_bag(tmp_path / 'bag', held)
 
 
 def test_sigterm_finishes_a_complete_bag(make_node, executor, tmp_path):

@@ -47,6 +47,11 @@ DEFAULT_TOPICS = [
 # of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept).
 SUBSCRIPTION_DEPTH = 1000
 SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
+# On SIGINT/SIGTERM the recorder first takes what DDS still holds for it (a lagging recorder can
+# be up to SUBSCRIPTION_DEPTH messages behind): it stops once no message came for DRAIN_IDLE,
+# and after DRAIN_MAX in any case (publishers that never stop).
+DRAIN_IDLE = 0.1  # s
+DRAIN_MAX = 2.0  # s
 
 TABLE = [
     ParamSpec('topics', DEFAULT_TOPICS,
@@ -153,6 +158,7 @@ class RecorderNode(Node):
         self._error: BagError | None = None
         self._closed = False
         self._dropped_reported = 0
+        self.received = 0  # messages taken from DDS (written, or dropped on a full queue)
         self._check_timer = self.create_timer(value['flush_period'], self._check)
         self._discovery_timer = self.create_timer(value['discovery_period'], self.discover)
         self.get_logger().info(f'recording to {self._writer.path}')
@@ -213,6 +219,7 @@ class RecorderNode(Node):
 
         def on_message(data: bytes) -> None:
             stamp = now_ns()
+            self.received += 1
             try:
                 write(topic, data, stamp, stamp)
             except BagError as err:
@@ -275,6 +282,27 @@ class _StopFlag:
         self.is_set = True
 
 
+def drain(executor: Any, node: RecorderNode, idle: float = DRAIN_IDLE,
+          longest: float = DRAIN_MAX) -> int:
+    """
+    Take the messages DDS still holds for ``node``, until none came for ``idle`` s.
+
+    :param executor: the executor ``node`` spins on.
+    :param longest: stop after this long in any case (s).
+    :return: the messages taken.
+    """
+    start = time.monotonic()
+    first = last = node.received
+    quiet_since = start
+    while True:
+        executor.spin_once(timeout_sec=idle / 4.0)
+        now = time.monotonic()
+        if node.received != last:
+            last, quiet_since = node.received, now
+        if now - quiet_since >= idle or now - start >= longest or node.error is not None:
+            return last - first
+
+
 def _record(node: RecorderNode, stop: _StopFlag) -> None:
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
@@ -283,6 +311,8 @@ def _record(node: RecorderNode, stop: _StopFlag) -> None:
     try:
         while not stop.is_set and node.error is None:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+        if node.error is None:
+            drain(executor, node)
     except ExternalShutdownException:
         pass
     finally:

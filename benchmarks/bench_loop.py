@@ -37,7 +37,6 @@ import argparse
 import contextlib
 import gc
 import json
-import os
 from pathlib import Path
 import signal
 import statistics
@@ -48,6 +47,7 @@ import time
 from typing import Any
 
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
+from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 
 HERE = Path(__file__).resolve().parent
@@ -175,7 +175,7 @@ def role_pinger(priority: int, seconds: float, busy_wait: float, out: str) -> No
 
 def environment(domain: int) -> dict[str, str]:
     """Child environment: localhost discovery, a domain of its own."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    env = domain_environment(domain)
     return env
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 import statistics
 import subprocess
@@ -30,6 +29,7 @@ import sys
 import tempfile
 from typing import Any
 
+from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 
 HERE = Path(__file__).resolve().parent
@@ -43,7 +43,7 @@ AIMS = ('peak_torque_after', 'peak_rate_after', 'back_under')
 
 def environment(domain: int) -> dict[str, str]:
     """Child environment: localhost discovery, a domain of its own."""
-    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    return domain_environment(domain)
 
 
 def stall_run(stall: str, duration: float, domain: int) -> dict[str, Any]:

@@ -4,7 +4,8 @@ Shared pytest fixtures: an isolated DDS domain per run, private rclpy contexts, 
 Every process that starts DDS in this suite runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
 and a ``ROS_DOMAIN_ID`` reserved for this pytest process (robust_adaptive_control.domain, the
 domain_coordinator mechanism of ROS 2's own tests: one id per process, so per xdist worker too),
-so parallel runs never see each other. ``RAC_TEST_DOMAIN_ID`` picks the id by hand.
+so parallel runs never see each other, and with the package's Fast DDS discovery profile (quick
+matching, as in the demo). ``RAC_TEST_DOMAIN_ID`` picks the id by hand.
 """
 
 from __future__ import annotations
@@ -20,14 +21,15 @@ import time
 from hypothesis import HealthCheck
 from hypothesis import settings
 import pytest
+from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 from robust_adaptive_control.planning.singularity import CACHE_ENV
 from support import processes
 
 # Set before any test module imports rclpy, so child processes inherit them too. The id stays
 # reserved until this process exits.
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('RAC_TEST_DOMAIN_ID') or str(reserve_domain_id())
+os.environ.update(domain_environment(
+    int(os.environ.get('RAC_TEST_DOMAIN_ID') or reserve_domain_id())))
 # Singularity maps go to a cache of this run (never the user's ~/.cache), for the nodes the tests
 # start too; removed at the end of the run.
 _CACHE = tempfile.mkdtemp(prefix='rac_test_cache_')

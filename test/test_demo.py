@@ -54,8 +54,13 @@ from robust_adaptive_control.scenarios import run_scenario
 
 DT = 1e-3
 MRAC_WINDOW = 25.0  # s of reference: holds the largest error peak (0.293 rad at t = 24.1 s)
+# The PD baseline's window: the model's first amplitude peak (2.988 rad by 12 s) and its input
+# peak (1.21 N m, band < 2); the model's rate amplitude needs the second speed maximum near 20 s
+# and is checked on joint_mrac's window, whose reference model is the same.
+PD_WINDOW = 12.0
 LOCKSTEP = {'arm_cartesian': (), 'arm_pd': (), 'joint_mrac': ('--duration', str(MRAC_WINDOW)),
-            'joint_pd': ('--duration', str(MRAC_WINDOW))}
+            'joint_pd': ('--duration', str(PD_WINDOW))}
+WINDOW = {'arm_cartesian': 5.0, 'arm_pd': 5.0, 'joint_mrac': MRAC_WINDOW, 'joint_pd': PD_WINDOW}
 DEMO_TIMEOUT = 300.0  # s for one run (a lockstep 25 s window takes about 30 s here)
 # Bag against headless metrics. Measured: arm 4e-11 relative / 2e-10 absolute (the torque
 # peak); joint 3e-16, once 1.1e-8 / 1.4e-8 (the MRAC input peak, when analyze still paired
@@ -249,7 +254,7 @@ def test_lockstep_run_ends_and_reports_its_set_up(runs, scenario):
                                                                     spec.model)
     assert (record['mode'], record['processes'], record['rate']) == ('lockstep', 'separate',
                                                                      1000.0)
-    assert record['reference_duration'] == (MRAC_WINDOW if spec.model == 'joint' else 5.0)
+    assert record['reference_duration'] == WINDOW[scenario]
     assert f'scenario  {scenario}: {spec.law} law on the {spec.model}' in run.stdout
     assert 'lockstep at 1000 Hz, four processes' in run.stdout
     assert 'control_steps' in run.stdout and 'published' in run.stdout
@@ -304,13 +309,13 @@ def test_mrac_window_meets_its_acceptance_bands(runs):
     rows = [row for row in BANDS['mrac_default'] if row[0] in MRAC_WINDOW_BANDS]
     assert len(rows) == len(MRAC_WINDOW_BANDS)
     # The PD baseline: the same reference model, and a bounded input (theory 5: below 2 N m).
-    pd_rows = [row for row in rows if row[0].startswith('model_')]
+    pd_rows = [row for row in rows if row[0] == 'model_amplitude']
     pd_rows += [row for row in BANDS['mrac_disturbance'] if row[0] == 'input_peak']
     bands = ([Band('mrac_default', *row) for row in rows]
              + [Band('mrac_pd', *row) for row in pd_rows])
     results = evaluate_bands({'mrac_default': runs.lockstep('joint_mrac').analysed(),
                               'mrac_pd': runs.lockstep('joint_pd').analysed()}, bands)
-    assert len(results) == len(bands) == len(MRAC_WINDOW_BANDS) + 3
+    assert len(results) == len(bands) == len(MRAC_WINDOW_BANDS) + 2
     assert failures(results) == [], [r.to_dict() for r in failures(results)]
     # A shortened run is not judged against the full-run bands by the demo itself.
     assert runs.lockstep('joint_mrac').record['bands'] == []

@@ -93,6 +93,7 @@ from robust_adaptive_control.analysis.stall import UNITS as STALL_UNITS
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.analyze import format_table
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
+from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
 from robust_adaptive_control.launch_common import config_file
@@ -567,10 +568,9 @@ class StopFlag:
 
 
 def child_environment(domain_id: int) -> dict[str, str]:
-    """Return the nodes' environment: this one, on the run's domain, localhost only."""
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    """Return the nodes' environment: this one, on the run's domain (domain_environment)."""
+    env = domain_environment(domain_id)
+    env.update(PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
     return env
 
 
@@ -1800,8 +1800,8 @@ def run_demo(options: DemoOptions) -> int:
         # A free id, held until this process exits: no other run (demo, tests, benchmarks, ROS 2's
         # own tests) can take it meanwhile (robust_adaptive_control.domain).
         options = replace(options, domain_id=reserve_domain_id())
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ['ROS_DOMAIN_ID'] = str(options.domain_id)
+    # This process (the monitor, or the composed nodes) and the nodes it starts alike.
+    os.environ.update(domain_environment(options.domain_id))
     try:
         options.logs.mkdir(parents=True)
     except OSError as err:

@@ -656,3 +656,31 @@ def test_a_stall_is_answered_by_a_rejoin_without_a_torque_step(rig):
     assert max(abs(c) for c in plain) > 1.0
     assert max(abs(c) for c in command) <= 0.2 + 1e-12
     assert r.controller.totals()['stalls'] == 1
+
+
+def test_a_stall_whose_first_state_waits_is_still_rejoined(rig):
+    # After a stall the reference may not cover the first state yet (the controller's process
+    # was stopped too, its reference backlog not read): that state waits and a newer one
+    # replaces it, one step later, so by itself "fresh". It takes the resume over: the first
+    # answer after the stall is still a rejoin (torque within the rate limit), counted once.
+    r = rig(late__missed=3, late__stall_gap=0.05, reference_timeout=60.0)
+    r.reference(circle_window(0.0, 2.0))
+    q, qd = arm_state(0)
+    r.answer(100, q, qd)
+    q2, qd2 = arm_state(5)
+    count = len(r.probe.commands)
+    r.probe.state(2100, q2, qd2)  # beyond the buffered reference: kept, not answered
+    r.spin(r.executor, lambda: r.controller._pending is not None
+           and r.controller._pending.key == (2, 100_000_000), message='state 2100 not read')
+    assert len(r.probe.commands) == count
+    r.probe.state(2101, q2, qd2)
+    r.spin(r.executor, lambda: r.controller._pending is not None
+           and r.controller._pending.key == (2, 101_000_000), message='state 2101 not read')
+    assert r.controller._pending.timing.kind == 'resume'
+    r.reference(circle_window(1.0, 3.0))
+    command = r.answer(2101, q2, qd2)
+    plain = arm_mirror().step(stamp_seconds(2101), q2, qd2,
+                              lambda t: circle_reference(CIRCLE, t)).command
+    assert max(abs(c) for c in plain) > 1.0
+    assert max(abs(c) for c in command) <= 0.2 + 1e-12
+    assert r.controller.totals()['stalls'] == 1

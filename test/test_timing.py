@@ -89,6 +89,21 @@ def test_fresh_late_stale_resume_and_old_states():
     assert (v.kind, v.missed) == (timing.RESUME, 1999)
 
 
+def test_an_unanswered_resume_passes_to_the_state_that_replaces_it():
+    resume = TimingVerdict(timing.RESUME, 0.0, 1999)
+    fresh = TimingVerdict(timing.FRESH, 0.001, 0)
+    assert timing.carry_resume(resume, fresh) == TimingVerdict(timing.RESUME, 0.001, 2000)
+    late = TimingVerdict(timing.LATE, 0.004, 2)
+    assert timing.carry_resume(resume, late) == TimingVerdict(timing.RESUME, 0.004, 2002)
+    # Nothing to carry: no previous state, or it was not a resume; a new resume, a stale or an
+    # old state keep their own verdicts.
+    assert timing.carry_resume(None, fresh) is fresh
+    assert timing.carry_resume(fresh, late) is late
+    for own in (TimingVerdict(timing.RESUME, 0.0, 80), TimingVerdict(timing.STALE, 0.03, 5),
+                TimingVerdict(timing.OLD, 0.0, 0)):
+        assert timing.carry_resume(resume, own) is own
+
+
 def test_a_lockstep_clock_has_no_age():
     # Simulation time 3x faster than wall time (lockstep): only stamps count, age is 0.
     st = StateTiming(TimingSettings(dt=DT))

@@ -101,6 +101,24 @@ class TimingVerdict(NamedTuple):
     missed: int
 
 
+def carry_resume(unanswered: TimingVerdict | None, verdict: TimingVerdict) -> TimingVerdict:
+    """
+    Return the verdict of a state that replaces an unanswered one.
+
+    A ``resume`` state may wait (for a reference that covers it, for a subscriber) and be
+    replaced by a newer state before it is answered; the newer one is classified against it
+    (a step later: fresh), but the stall is still not rejoined. It takes the resume over, with
+    the missed steps counted from the last answered state, so the first state answered after a
+    stall always starts the rejoin.
+
+    :param unanswered: the verdict of the state being replaced, or None.
+    :param verdict: the new state's own verdict.
+    """
+    if unanswered is None or unanswered.kind is not RESUME or verdict.kind in (RESUME, STALE, OLD):
+        return verdict
+    return TimingVerdict(RESUME, verdict.age, unanswered.missed + 1 + verdict.missed)
+
+
 class StateTiming:
     """
     Classify each state read by its stamp and wall-clock read time (plain floats, O(1)).

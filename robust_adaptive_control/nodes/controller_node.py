@@ -520,6 +520,8 @@ class ControllerNode(Node):
         kind = verdict.kind
         if kind is not timing.FRESH and not self._untimely(key, t, verdict):
             return
+        if self._pending is not None:  # replaced before it was answered: keep its resume
+            verdict = timing.carry_resume(self._pending.timing, verdict)
         if self._failover:
             self._pending = _Pending(key, t, q, qd, self._efforts(effort, order), verdict)
         else:

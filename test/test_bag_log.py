@@ -25,11 +25,11 @@ from robust_adaptive_control.planning.reference_stream import sample_window
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.scenarios import run_scenario
+from robust_adaptive_control.units import NS_PER_S
 from sensor_msgs.msg import JointState
 from support.run_bags import failure_topics
 from support.run_bags import jitter_latency
 from support.run_bags import MS
-from support.run_bags import NS
 from support.run_bags import simulator_status
 from support.run_bags import status_message
 from support.run_bags import STATUS_TYPE
@@ -102,7 +102,7 @@ def test_arm_bag_loop_statistics(arm_log):
     got = bag_log.bag_metrics(arm_log)
     # Answer = controller state, 10 us after the command; the command follows its state by
     # jitter_latency(k) - the +1 ns offset of the state cancels.
-    latencies = np.array([jitter_latency(k) + 10_000 for k in range(5000)]) / NS
+    latencies = np.array([jitter_latency(k) + 10_000 for k in range(5000)]) / NS_PER_S
     assert got['latency_p50'] == pytest.approx(np.percentile(latencies, 50), abs=1e-12)
     assert got['latency_p99'] == pytest.approx(np.percentile(latencies, 99), abs=1e-12)
     assert got['latency_max'] == pytest.approx(latencies.max(), abs=1e-12)
@@ -167,7 +167,7 @@ def test_lost_and_republished_messages(short_arm_run, tmp_path):
     assert log.t.size == 499 and not np.any(np.isclose(log.t, 0.1))
     # The re-sent states are not new steps; their answers count from the first receipt.
     assert got['latency_max'] == pytest.approx(
-        (100_000 + max(jitter_latency(400), jitter_latency(401)) + 10_000) / NS, abs=1e-12)
+        (100_000 + max(jitter_latency(400), jitter_latency(401)) + 10_000) / NS_PER_S, abs=1e-12)
     # The lost command of step 200 is held from step 199 (what the simulator applies).
     row = int(np.flatnonzero(np.isclose(log.t, 0.2))[0])
     assert not log.command_known[row]
@@ -283,7 +283,7 @@ def test_point_parser_agrees_with_the_schema_decoder():
     msg.header.frame_id = 'arm_base'
     msg.point.x, msg.point.y, msg.point.z = 0.25, -0.125, 9.0
     data = serialize_message(msg)
-    assert bag_log.parse_point_stamped(data) == (3 * NS + 5, 0.25, -0.125)
+    assert bag_log.parse_point_stamped(data) == (3 * NS_PER_S + 5, 0.25, -0.125)
     decoded = _schema_decode('geometry_msgs/msg/PointStamped', data)
     assert (decoded.point.x, decoded.point.y) == (0.25, -0.125)
 
@@ -301,7 +301,7 @@ def test_cdr_reader_agrees_with_the_schema_decoder(names, position, velocity, ef
     parse = bag_log.JointStateParser()
     for _ in range(2):  # the second read reuses the cached name block
         stamp, got_names, got_pos, got_vel, got_eff = parse(data)
-        assert stamp == 12 * NS + 345_678_901
+        assert stamp == 12 * NS_PER_S + 345_678_901
         assert got_names == tuple(names)
         assert (got_pos, got_vel, got_eff) == (tuple(position), tuple(velocity), tuple(effort))
     decoded = _schema_decode('sensor_msgs/msg/JointState', data)
@@ -355,7 +355,7 @@ def test_failure_bag_gives_the_events_of_the_headless_run(failure_log, failure_r
 
 
 def test_failure_bag_gives_the_failure_metrics_of_the_headless_run(failure_log, failure_run):
-    from robust_adaptive_control.control.failover import failure_metrics
+    from robust_adaptive_control.analysis.failure_metrics import failure_metrics
 
     got = bag_log.bag_metrics(failure_log)['actuator_failure']
     expected = failure_metrics(failure_run, FAILURE_TIME, 2)
@@ -530,7 +530,7 @@ def test_foreign_and_non_finite_states_are_left_out_and_counted(short_arm_run, t
     run = short_arm_run
     clean = bag_log.bag_metrics(bag_log.read_bag_log(write_run_bag(tmp_path / 'clean', run)))
     foreign = {k: (k * MS + MS // 2, math.nan) for k in range(100, 300)}
-    foreign.update({k: (1000 * NS + k * MS, 0.5) for k in range(300, 320)})
+    foreign.update({k: (1000 * NS_PER_S + k * MS, 0.5) for k in range(300, 320)})
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'foreign', run, foreign_states=foreign))
     got = bag_log.bag_metrics(log)
     assert got['states_dropped'] == {'non_finite': 200, 'inconsistent': 20}

@@ -614,7 +614,7 @@ def test_joint3_failure_mid_circle_keeps_the_tip_on_the_circle(runs):
     # The same run as the headless arm_failure_joint3_notified, notified at the step the node
     # switched at (the failure step, or a step or a few later when the status reached the
     # controller after that state): always compared, never skipped.
-    from robust_adaptive_control.control.failover import failure_metrics
+    from robust_adaptive_control.analysis.failure_metrics import failure_metrics
     delay = round((switch - FAILURE_TIME) / DT)
     twin = get_scenario('arm_failure_joint3_notified')
     twin = replace(twin, failure=replace(twin.failure, notify_delay=delay))

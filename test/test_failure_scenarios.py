@@ -16,8 +16,8 @@ from functools import cache
 
 import numpy as np
 import pytest
+from robust_adaptive_control.analysis.failure_metrics import failure_metrics
 from robust_adaptive_control.control.failover import DetectorSettings
-from robust_adaptive_control.control.failover import failure_metrics
 from robust_adaptive_control.dynamics.planar_arm import kinetic_energy
 from robust_adaptive_control.planning.circle import CircleParams
 from robust_adaptive_control.planning.failure_replan import ACTIONS

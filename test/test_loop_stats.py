@@ -8,9 +8,10 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 from robust_adaptive_control.analysis import loop_stats as ls
+from robust_adaptive_control.units import NS_PER_S
 
 MS = 1_000_000
-T0 = 1_700_000_000 * ls.NS  # an epoch-like log time origin (ns)
+T0 = 1_700_000_000 * NS_PER_S  # an epoch-like log time origin (ns)
 
 
 def _synthetic(steps: int = 3000, wall_ms: int = 2, latency_ns=None):
@@ -35,12 +36,12 @@ def test_clean_run_rate_and_latency_percentiles():
                           bag_end_ns=int(a_log[-1]))
     # 1 s windows of log time each see 500 states of 1 ms stamp spacing: 500 steps/s.
     assert stats.rate_achieved == pytest.approx(500.0)
-    latencies = (100_000 + np.arange(3000)) / ls.NS
+    latencies = (100_000 + np.arange(3000)) / NS_PER_S
     assert_allclose(stats.latencies, latencies, rtol=0, atol=1e-15)
     # Latencies 100 us + k ns for k = 0..2999: median at k = 1499.5, p99 (linear) at 2969.01.
-    assert stats.latency_p50 == pytest.approx((100_000 + 1499.5) / ls.NS, abs=1e-15)
-    assert stats.latency_p99 == pytest.approx((100_000 + 0.99 * 2999) / ls.NS, abs=1e-15)
-    assert stats.latency_max == pytest.approx((100_000 + 2999) / ls.NS, abs=1e-15)
+    assert stats.latency_p50 == pytest.approx((100_000 + 1499.5) / NS_PER_S, abs=1e-15)
+    assert stats.latency_p99 == pytest.approx((100_000 + 0.99 * 2999) / NS_PER_S, abs=1e-15)
+    assert stats.latency_max == pytest.approx((100_000 + 2999) / NS_PER_S, abs=1e-15)
     assert stats.missed_steps == 0
     assert stats.dropped_messages == 0
     assert stats.dt == pytest.approx(1e-3)
@@ -90,7 +91,7 @@ def test_newest_step_is_pending_only_when_the_bag_ends_soon_after_it():
                             answer_log_ns=a_log[:-1], bag_end_ns=end + 10 * MS)
     assert pending.missed_steps == 0
     stalled = ls.loop_stats(stamp, state_log, answer_stamp_ns=a_stamp[:-1],
-                            answer_log_ns=a_log[:-1], bag_end_ns=end + 2 * ls.NS)
+                            answer_log_ns=a_log[:-1], bag_end_ns=end + 2 * NS_PER_S)
     assert stalled.missed_steps == 1
 
 
@@ -166,7 +167,7 @@ def test_answer_recorded_on_one_topic_only_is_a_dropped_message_not_a_missed_ste
     assert stats.dropped_messages == 0
     assert stats.missed_steps == 1
     # Latency comes from the controller state when it was recorded.
-    assert stats.latency_max == pytest.approx((100_000 + 999) / ls.NS, abs=1e-15)
+    assert stats.latency_max == pytest.approx((100_000 + 999) / NS_PER_S, abs=1e-15)
 
 
 def test_known_command_stamps_override_the_log_order():

@@ -58,7 +58,6 @@ from robust_adaptive_control.analysis.failure_events import PLANNER_STATUS
 from robust_adaptive_control.analysis.loop_stats import command_steps
 from robust_adaptive_control.analysis.loop_stats import loop_stats
 from robust_adaptive_control.analysis.loop_stats import LoopStats
-from robust_adaptive_control.analysis.loop_stats import NS
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.reference_model import ReferenceModel
 from robust_adaptive_control.dynamics import planar_arm
@@ -73,6 +72,7 @@ from robust_adaptive_control.planning.singularity import gram_det_batch
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.units import NS_PER_S
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -221,7 +221,7 @@ class CdrReader:
     def stamp_ns(self) -> int:
         """Read a ``builtin_interfaces/Time`` (or ``Duration``) as integer nanoseconds."""
         sec = self.int32()
-        return sec * NS + self.uint32()
+        return sec * NS_PER_S + self.uint32()
 
 
 _CDR_ORDER = {0x00: '>', 0x01: '<'}  # CDR_BE, CDR_LE
@@ -297,7 +297,7 @@ def parse_joint_trajectory(data: bytes) -> tuple[tuple[str, ...], Window]:
         window.velocities.append(cdr.float64s())
         window.accelerations.append(cdr.float64s())
         cdr.float64s()  # effort
-        window.times.append((start + cdr.stamp_ns()) / NS)
+        window.times.append((start + cdr.stamp_ns()) / NS_PER_S)
     return names, window
 
 
@@ -1018,7 +1018,7 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
            nominal_pattern: str, mrac_gains: MracGains) -> BagLog:
     stamps, logs, rows, values, dropped, notes = _states(raw, path)
     row_stamps = stamps[rows]
-    t = row_stamps / NS
+    t = row_stamps / NS_PER_S
     q, qd, effort = values[:, 0], values[:, 1], values[:, 2]
     command, known = _commands(raw, stamps, logs, row_stamps, len(layout.active))
     signals, answered = _signals(raw, row_stamps)
@@ -1039,7 +1039,7 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         effort=effort, command=command, command_known=known, signals=signals,
         answered=answered.astype(bool), reference_names=raw.reference_names, reference=ref_pos,
         reference_rate=ref_vel, p=p, p_d=p_d,
-        end_effector_t=np.asarray(ee.stamp_ns, dtype=np.int64) / NS,
+        end_effector_t=np.asarray(ee.stamp_ns, dtype=np.int64) / NS_PER_S,
         end_effector=np.asarray(ee.rows, dtype=float).reshape(-1, 2), active=layout.active,
         passive=layout.passive, loop=loop, arm=real, nominal=nominal,
         arm_source='' if real is None else (arm_source or REAL_SOURCE),

@@ -29,7 +29,7 @@ import re
 from typing import Any
 
 import numpy as np
-from robust_adaptive_control.control.failover import failure_metrics
+from robust_adaptive_control.analysis.failure_metrics import failure_metrics
 
 Limits = float | tuple[float, float]
 
@@ -45,7 +45,7 @@ SUPPLEMENTARY_MRAC_KEYS = ('error_max_overall', 'error_peak_time', 'model_amplit
 
 FAILURE_KEYS = ('detection_delay', 'error_max_after_failure', 'recovery_time_1cm',
                 'passive_torque_max', 'torque_peak_after_switch', 'theta_hat_jump')
-"""Actuator-failure runs: the keys of :func:`.failover.failure_metrics` the bands
+"""Actuator-failure runs: the keys of :func:`.failure_metrics.failure_metrics` the bands
 check (for a bag: its ``actuator_failure`` section, same keys)."""
 
 _S5 = 'theory 5'

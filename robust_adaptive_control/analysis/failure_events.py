@@ -16,7 +16,7 @@ A failure run (docs/failover.md) leaves three traces in a bag, all optional:
 
 :func:`failure_events` turns them into a dict like ``RunLog.events`` of
 :mod:`robust_adaptive_control.scenarios`; :func:`failure_section` computes the metrics with
-:func:`robust_adaptive_control.control.failover.failure_metrics`, the code the headless runs
+:func:`.failure_metrics.failure_metrics`, the code the headless runs
 use. Values that cannot be read (``failure_times`` entry ``joint3=abc``, an unknown joint name)
 are skipped with a warning sentence, never an exception.
 """
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from robust_adaptive_control.analysis import metrics
-from robust_adaptive_control.control.failover import failure_metrics
+from robust_adaptive_control.analysis.failure_metrics import failure_metrics
 from robust_adaptive_control.planning.failure_replan import ACTIONS
 
 Array = NDArray[np.float64]

@@ -41,13 +41,13 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
+from robust_adaptive_control.units import NS_PER_S
 
 IntArray = NDArray[np.int64]
 Array = NDArray[np.float64]
 
-NS = 1_000_000_000
-WINDOW_NS = NS
-PENDING_NS = NS
+WINDOW_NS = NS_PER_S
+PENDING_NS = NS_PER_S
 STAT_KEYS = ('rate_achieved', 'latency_p50', 'latency_p99', 'latency_max', 'missed_steps',
              'dropped_messages')
 
@@ -146,13 +146,13 @@ def control_rate(step: ArrayLike, receipt_ns: ArrayLike, window_ns: int = WINDOW
     edges = start + window_ns * np.arange(windows + 1, dtype=np.int64)
     # Step index reached by each edge: the newest step received at or before it.
     reached = step[np.searchsorted(receipt_ns, edges, side='right') - 1]
-    return float(np.median(np.diff(reached)) * NS / window_ns)
+    return float(np.median(np.diff(reached)) * NS_PER_S / window_ns)
 
 
 def _mean_rate(step: IntArray, receipt_ns: IntArray) -> float:
     if step.size < 2 or receipt_ns[-1] <= receipt_ns[0]:
         return math.nan
-    return float((step[-1] - step[0]) * NS / (receipt_ns[-1] - receipt_ns[0]))
+    return float((step[-1] - step[0]) * NS_PER_S / (receipt_ns[-1] - receipt_ns[0]))
 
 
 def command_steps(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike,
@@ -221,7 +221,7 @@ def answer_latencies(stamps: IntArray, receipts: IntArray, answer_stamp_ns: Arra
         return np.zeros(0)
     where = np.clip(np.searchsorted(stamps, answer_stamp_ns), 0, stamps.size - 1)
     known = stamps[where] == answer_stamp_ns
-    return (answer_log_ns[known] - receipts[where[known]]) / NS
+    return (answer_log_ns[known] - receipts[where[known]]) / NS_PER_S
 
 
 def missed_steps(stamps: IntArray, receipts: IntArray, answered_stamp_ns: ArrayLike,
@@ -346,7 +346,7 @@ def loop_stats(state_stamp_ns: ArrayLike, state_log_ns: ArrayLike, *,
         rate_achieved=control_rate(step_index(stamps, step_ns), receipts), latency_p50=p50,
         latency_p99=p99, latency_max=worst,
         missed_steps=missed_steps(stamps, receipts, answered, end), dropped_messages=dropped,
-        dt=step_ns / NS, control_steps=int(stamps.size), latencies=latencies)
+        dt=step_ns / NS_PER_S, control_steps=int(stamps.size), latencies=latencies)
 
 
 def _bag_end(bag_end_ns: int | None, *log_arrays: ArrayLike) -> int:

@@ -1,5 +1,5 @@
 """
-Physical ranges of the plant data, and whether a fixed-step integrator resolves the plant.
+Whether a fixed-step integrator resolves the plant: its fastest own mode against the step.
 
 The ranges of each datum are in :mod:`robust_adaptive_control.dynamics.ranges` (checked by the
 parameter classes); this module adds the bound that depends on the step:

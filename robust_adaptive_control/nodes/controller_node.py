@@ -58,7 +58,6 @@ from robust_adaptive_control.nodes import scheduling
 from robust_adaptive_control.nodes.conversions import FAILED_JOINTS_KEY
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
-from robust_adaptive_control.nodes.conversions import NS_PER_S
 from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import tag_command
 from robust_adaptive_control.nodes.params import main as run_node
@@ -76,6 +75,7 @@ from robust_adaptive_control.nodes.reference_conversions import serialized_joint
 from robust_adaptive_control.nodes.reference_conversions import serialized_trajectory_to_window
 from robust_adaptive_control.planning.reference_stream import Coverage
 from robust_adaptive_control.planning.reference_stream import ReferenceBuffer
+from robust_adaptive_control.units import NS_PER_S
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool

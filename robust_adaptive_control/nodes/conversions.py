@@ -16,12 +16,11 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
+from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
-
-NS_PER_S = 1_000_000_000
 
 
 def ns_to_time(ns: int, out: Time | None = None) -> Time:

@@ -19,10 +19,10 @@ import struct
 from builtin_interfaces.msg import Duration
 from builtin_interfaces.msg import Time
 from robust_adaptive_control.planning.reference_stream import Window
+from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from trajectory_msgs.msg import JointTrajectoryPoint
 
-_NS = 1_000_000_000
 _U32 = struct.Struct('<I')
 _TIME = struct.Struct('<iI')
 _CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian
@@ -34,7 +34,7 @@ JOINT_REFERENCE_NAMES = ('r',)
 
 
 def _split_ns(ns: int) -> tuple[int, int]:
-    sec, nanosec = divmod(ns, _NS)
+    sec, nanosec = divmod(ns, NS_PER_S)
     return sec, nanosec
 
 
@@ -56,7 +56,7 @@ def window_to_trajectory(window: Window | tuple, joint_names: Sequence[str],
     names = list(joint_names)
     msg = JointTrajectory(joint_names=names)
     msg.header.frame_id = frame_id
-    start_ns = round(times[0] * _NS)
+    start_ns = round(times[0] * NS_PER_S)
     sec, nanosec = _split_ns(start_ns)
     msg.header.stamp = Time(sec=sec, nanosec=nanosec)
     points = []
@@ -66,7 +66,7 @@ def window_to_trajectory(window: Window | tuple, joint_names: Sequence[str],
                                 strict=True):
             if len(value) != len(names):
                 raise ValueError(f'{field}[{i}] has {len(value)} values for {len(names)} names')
-        sec, nanosec = _split_ns(round(t * _NS) - start_ns)
+        sec, nanosec = _split_ns(round(t * NS_PER_S) - start_ns)
         points.append(JointTrajectoryPoint(
             positions=list(values[0]), velocities=list(values[1]),
             accelerations=list(values[2]),
@@ -91,7 +91,7 @@ def trajectory_to_window(msg: JointTrajectory) -> tuple[tuple[str, ...], Window]
     if not names:
         raise ValueError('joint_names is empty; the reference needs its component names')
     n = len(names)
-    stamp_ns = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+    stamp_ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
     window = Window([], [], [], [])
     for i, point in enumerate(msg.points):
         values = (point.positions, point.velocities, point.accelerations)
@@ -101,7 +101,7 @@ def trajectory_to_window(msg: JointTrajectory) -> tuple[tuple[str, ...], Window]
                 raise ValueError(
                     f'points[{i}].{field} has {len(value)} values; joint_names has {n}')
         offset = point.time_from_start
-        window.times.append((stamp_ns + offset.sec * _NS + offset.nanosec) / _NS)
+        window.times.append((stamp_ns + offset.sec * NS_PER_S + offset.nanosec) / NS_PER_S)
         window.positions.append(tuple(values[0]))
         window.velocities.append(tuple(values[1]))
         window.accelerations.append(tuple(values[2]))
@@ -207,7 +207,7 @@ def serialized_trajectory_to_window(data: bytes) -> tuple[tuple[str, ...], Windo
 
 def _parse_trajectory(data: bytes) -> tuple[tuple[str, ...], Window]:
     sec, nanosec = _TIME.unpack_from(data, 4)
-    stamp_ns = sec * _NS + nanosec
+    stamp_ns = sec * NS_PER_S + nanosec
     _, offset = _string(data, 12)  # header.frame_id
     offset = _align(offset, 4)
     (count,) = _U32.unpack_from(data, offset)
@@ -252,5 +252,5 @@ def _parse_points(data: bytes, offset: int, points: int, n: int, stamp_ns: int) 
         offset = (offset + 3) & ~3
         t_sec, t_nanosec = time_of(data, offset)
         offset += 8
-        times.append((stamp_ns + t_sec * _NS + t_nanosec) / _NS)
+        times.append((stamp_ns + t_sec * NS_PER_S + t_nanosec) / NS_PER_S)
     return window

@@ -33,6 +33,7 @@ from robust_adaptive_control.nodes.recorder_node import message_class
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
 import yaml
 
@@ -41,7 +42,6 @@ CLOCK_TOPIC = '/clock'
 CLOCK_MIN_STEP_NS = 1_000_000
 PUBLISHER_DEPTH = 100
 SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
-_NS_PER_S = 1_000_000_000
 
 TABLE = [
     ParamSpec('bag', '', 'bag folder or .mcap file to play (required)', read_only=True),
@@ -93,7 +93,7 @@ class ReplayNode(Node):
         self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, TOPICS_DESCRIPTOR)
         self._bag = value['bag']
         self._rate = value['rate']
-        self._offset_ns = round(value['start_offset'] * _NS_PER_S)
+        self._offset_ns = round(value['start_offset'] * NS_PER_S)
         self._loop = value['loop']
         if not self._bag:
             raise BagError('parameter bag is required: the bag folder or .mcap file to play')
@@ -157,7 +157,7 @@ class ReplayNode(Node):
         for message in iter_raw(self._bag, self._topics):
             if message.log_time_ns < self._start_ns:
                 continue
-            delay = (message.log_time_ns - self._start_ns) / _NS_PER_S / self._rate
+            delay = (message.log_time_ns - self._start_ns) / NS_PER_S / self._rate
             remaining = t0 + delay - time.monotonic()
             if remaining > 0 and stop.wait(remaining):
                 break
@@ -172,7 +172,7 @@ class ReplayNode(Node):
         return published
 
     def _publish_clock(self, stamp_ns: int) -> None:
-        sec, nanosec = divmod(stamp_ns, _NS_PER_S)
+        sec, nanosec = divmod(stamp_ns, NS_PER_S)
         self._clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
 
 

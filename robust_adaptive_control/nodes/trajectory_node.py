@@ -43,7 +43,6 @@ from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.conversions import failed_joints_value
-from robust_adaptive_control.nodes.conversions import NS_PER_S
 from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
 from robust_adaptive_control.nodes.params import ParamSpec
@@ -75,6 +74,7 @@ from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.planning.singularity import check_circle
 from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker
 from visualization_msgs.msg import MarkerArray

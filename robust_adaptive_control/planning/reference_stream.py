@@ -21,10 +21,10 @@ from enum import IntEnum
 from math import isfinite
 from typing import NamedTuple
 
+from robust_adaptive_control.units import NS_PER_S
+
 Point = tuple[float, ...]
 Sample = tuple[Point, Point, Point]
-
-_NS = 1_000_000_000
 
 
 class Window(NamedTuple):
@@ -82,10 +82,10 @@ def sample_window(ref_fn: Callable[[float], tuple], t_start: float, horizon: flo
         raise ValueError(f'spacing must be positive (got {spacing} s)')
     if horizon < 0.0:
         raise ValueError(f'horizon must be zero or positive (got {horizon} s)')
-    start_ns = round(t_start * _NS)
-    step_ns = max(1, round(spacing * _NS))
+    start_ns = round(t_start * NS_PER_S)
+    step_ns = max(1, round(spacing * NS_PER_S))
     count = round(horizon / spacing) + 1
-    times = [(start_ns + k * step_ns) / _NS for k in range(count)]
+    times = [(start_ns + k * step_ns) / NS_PER_S for k in range(count)]
     window = Window(times, [], [], [])
     for t in times:
         pos, vel, acc = ref_fn(t)

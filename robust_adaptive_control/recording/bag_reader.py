@@ -26,6 +26,7 @@ from mcap.records import Metadata
 from mcap.records import Schema
 from mcap.stream_reader import StreamReader
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.units import NS_PER_S
 import yaml
 import zstandard
 
@@ -353,7 +354,7 @@ def message_counts(bag: str | os.PathLike) -> dict[str, int]:
 
 
 def _format_time(ns: int) -> str:
-    seconds, fraction = divmod(ns, 1_000_000_000)
+    seconds, fraction = divmod(ns, NS_PER_S)
     local = time.localtime(seconds)
     return (f'{time.strftime("%b %e %Y", local)} {time.strftime("%H:%M:%S", local)}'
             f'.{fraction:09d} ({seconds}.{fraction:09d})')
@@ -394,7 +395,7 @@ def bag_info(bag: str | os.PathLike) -> str:
         f'Bag size:          {_format_size(path.stat().st_size)}',
         'Storage id:        mcap',
         f'ROS Distro:        {distro}',
-        f'Duration:          {duration // 1_000_000_000}.{duration % 1_000_000_000:09d}s',
+        f'Duration:          {duration // NS_PER_S}.{duration % NS_PER_S:09d}s',
         f'Start:             {_format_time(index.start_ns)}',
         f'End:               {_format_time(index.end_ns)}',
         f'Messages:          {index.message_count}',

@@ -32,6 +32,7 @@ from mcap.writer import LIBRARY_IDENTIFIER
 from mcap.writer import Writer
 from robust_adaptive_control.recording import schema
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.units import NS_PER_S
 import yaml
 
 METADATA_VERSION = 9
@@ -47,7 +48,6 @@ LIBRARY = f'robust_adaptive_control; {LIBRARY_IDENTIFIER}'
 _COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
                 'lz4': CompressionType.LZ4}
 _MAX_U64 = 2**64 - 1
-_NS_PER_S = 1_000_000_000
 
 # rmw enum values in order, as rmw's *_to_str spells them ('unknown' where it has no string).
 _POLICIES = {
@@ -79,7 +79,7 @@ def _duration(key: str, value: Any) -> dict[str, int]:
     if isinstance(value, Mapping):
         return {'sec': int(value['sec']), 'nsec': int(value['nsec'])}
     if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
-        return {'sec': value // _NS_PER_S, 'nsec': value % _NS_PER_S}
+        return {'sec': value // NS_PER_S, 'nsec': value % NS_PER_S}
     raise BagError(f'QoS {key} must be nanoseconds (int >= 0) or {{sec, nsec}}, got {value!r}')
 
 

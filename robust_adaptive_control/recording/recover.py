@@ -44,6 +44,7 @@ from robust_adaptive_control.recording.bag_reader import DATA_ERRORS
 from robust_adaptive_control.recording.bag_reader import MCAP_MAGIC
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.units import NS_PER_S
 import yaml
 import zstandard
 
@@ -134,7 +135,7 @@ class LostRange:
         count = ('an unknown number of messages' if self.messages is None
                  else f'{self.messages} message(s)')
         times = ('' if self.start_ns is None else
-                 f', log time {self.start_ns / 1e9:.6f} .. {self.end_ns / 1e9:.6f} s')
+                 f', log time {self.start_ns / NS_PER_S:.6f} .. {self.end_ns / NS_PER_S:.6f} s')
         where = f'bytes {self.offset}..{self.end}: ' if self.end > self.offset else ''
         return f'{where}{count}{times} ({self.why})'
 

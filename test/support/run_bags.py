@@ -22,13 +22,11 @@ from robust_adaptive_control.planning.reference_stream import sample_window
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.scenarios import build_reference
 from robust_adaptive_control.scenarios import RunLog
+from robust_adaptive_control.units import NS_PER_S
 from sensor_msgs.msg import JointState
 
-NS = 1_000_000_000
-
-
 MS = 1_000_000
-T0 = 1_700_000_000 * NS
+T0 = 1_700_000_000 * NS_PER_S
 
 
 REFERENCE_EVERY = 50  # steps between reference windows: 20 Hz at 1 kHz, as the trajectory node
@@ -67,7 +65,7 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
     """
     sc = log.scenario
     arm = sc.model == 'arm'
-    dt_ns = round(sc.dt * NS)
+    dt_ns = round(sc.dt * NS_PER_S)
     names = [f'joint{i + 1}' for i in range(log.q.shape[1])] if arm else ['joint']
     state_msg = joint_state_message(names)
     command_msg = float64_array_message(log.command.shape[1])

@@ -590,8 +590,7 @@ def test_fail_and_restore_services(make_node, executor, spin):
     again = call_trigger(make_node, executor, spin, 'simulator/fail_joint/joint1')
     assert not again.success and again.message == 'joint1 has already failed (at t = 0.003 s)'
     spin(executor, lambda: probe.status['failed_joints'] == 'joint1', 10.0, 'status')
-    probe.limit = 6
-    probe.send(arm3_command(3))
+    probe.answer_by_hand(3, arm3_command(3), limit=6)
     got = run_lockstep(executor, spin, probe, 6)
     assert [got[k * MS][2][0] for k in range(1, 7)] == [arm3_command(k)[0] for k in range(3)] + [
         0.0, 0.0, 0.0]
@@ -601,8 +600,7 @@ def test_fail_and_restore_services(make_node, executor, spin):
     assert not nothing.success and nothing.message == 'joint1 works; there is nothing to restore'
     spin(executor, lambda: probe.status['failed_joints'] == '', 10.0, 'status after restore')
     assert probe.status['level'] == DiagnosticStatus.OK
-    probe.limit = 7
-    probe.send(arm3_command(6))
+    probe.answer_by_hand(6, arm3_command(6), limit=7)
     got = run_lockstep(executor, spin, probe, 7)
     assert got[7 * MS][2] == arm3_command(6)
     # A passive joint has no failure services; the joint model has none at all.
@@ -621,8 +619,8 @@ def test_reset_restores_actuators_and_rearms_the_schedule(make_node, executor, s
     assert sim._plant.failed == set()
     spin(executor, lambda: probe.status['failed_joints'] == '', 10.0, 'status after reset')
     start = len(probe.states)
-    probe.sent, probe.limit, probe._last_answered = 0, 4, None
-    probe.send(arm3_command(0))
+    probe.sent = 0
+    probe.answer_by_hand(0, arm3_command(0), limit=4)
     spin(executor, lambda: any(s == 4 * MS for s, *_ in probe.states[start:]), 10.0,
          'four states after the reset')
     after = {s: tau for s, _, _, tau in probe.states[start:]}
@@ -649,8 +647,7 @@ def test_failure_schedule_set_at_run_time(make_node, executor, spin):
     # A time already passed: the actuator fails at once, before the step from state 3.
     assert all(r.successful for r in set_values(failure_time=0.001, failure_joint='joint2'))
     assert sim._plant.failed == {1}
-    probe.limit = 5
-    probe.send(arm3_command(3))
+    probe.answer_by_hand(3, arm3_command(3), limit=5)
     got = run_lockstep(executor, spin, probe, 5)
     assert got[4 * MS][2][1] == 0.0 and got[3 * MS][2][1] == arm3_command(2)[1]
 

@@ -64,6 +64,18 @@ class Probe(Node):
         self.publisher.publish(msg)
         self.sent += 1
 
+    def answer_by_hand(self, k, values, limit):
+        """
+        Answer state k with ``values`` now, and answer every new state after it up to ``limit``.
+
+        State k counts as answered: a re-publication of it still queued for this node (the
+        lockstep simulator re-publishes a state every 0.1 s while it waits) is not answered a
+        second time, which would spend one answer of the limit on a command the simulator
+        ignores and stop the run one state early.
+        """
+        self.limit, self._last_answered = limit, k * MS
+        self.send(values)
+
     def distinct(self):
         """First message of each stamp, in stamp order: stamp -> (q, qd, tau)."""
         out = {}

@@ -51,6 +51,7 @@ from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import SCENARIOS
 from robust_adaptive_control.recording.bag_reader import message_counts
 from robust_adaptive_control.scenarios import run_scenario
+from support.realtime import realtime_slot
 
 DT = 1e-3
 MRAC_WINDOW = 25.0  # s of reference: holds the largest error peak (0.293 rad at t = 24.1 s)
@@ -156,7 +157,10 @@ class Runs:
         """
         if key not in self._runs:
             output = self.root / key
-            with load if load is not None else contextlib.nullcontext():
+            # A realtime run takes the machine's realtime slot (support/realtime.py): another
+            # test run on this machine never runs its realtime loop at the same moment.
+            slot = contextlib.nullcontext() if '--lockstep' in args else realtime_slot()
+            with slot, load if load is not None else contextlib.nullcontext():
                 proc = start_demo(output, '--scenario', scenario, *args)
                 self._runs[key] = finish_demo(proc, output, scenario)
         return self._runs[key]
@@ -359,7 +363,8 @@ def test_default_realtime_run(runs):
     # Tracking in realtime: the tip within the 1 cm band of theory 5 over [2, 2.5] s (the
     # headless run of the same 2.5 s gives 0.16 mm; the full-length bands are checked
     # by the loaded run below and by every default demo).
-    assert record['error_rms_after_2s'] < 0.01, record['error_rms_after_2s']
+    rms = record['error_rms_after_2s']
+    assert rms is not None and rms < 0.01, rms
 
 
 @pytest.mark.ros

@@ -33,6 +33,7 @@ from robust_adaptive_control.analysis.stall import stall_metrics
 from robust_adaptive_control.cli import demo
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.launch_common import config_file
+from support.realtime import realtime_slot
 
 DT = 1e-3
 
@@ -405,17 +406,18 @@ class StallRun:
 @pytest.fixture(scope='module')
 def stall_run(tmp_path_factory) -> StallRun:
     output = tmp_path_factory.mktemp('stall') / 'run'
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--output', str(output),
-         *STALL_ARGS], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=DEMO_TIMEOUT)
-    except subprocess.TimeoutExpired as timeout:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s:\n{out}\n{err}'
-                             ) from timeout
+    with realtime_slot():  # one realtime loop at a time on this machine (support/realtime.py)
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--output', str(output),
+             *STALL_ARGS], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=DEMO_TIMEOUT)
+        except subprocess.TimeoutExpired as timeout:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+            raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s:\n{out}\n{err}'
+                                 ) from timeout
     return StallRun(proc.returncode, out, err, output)
 
 

@@ -127,10 +127,11 @@ STALL_TIMEOUT = 30.0  # s (wall) without simulation progress before the run is g
 POLL_PERIOD = 0.1  # s between two looks at the processes and the progress
 # s between the simulator's end and the controller's stop, so that the last state gets its
 # answer: realtime well below the controller's 0.5 s state timeout (it would then send zeros);
-# lockstep a little longer, for a loaded machine (the answer to the last state may still be
-# missing then, which the analysis allows). The recorder, stopped last, first takes whatever DDS
-# still holds for it (recorder_node.drain), so a lagging recorder loses nothing.
-DRAIN_TIME = {'realtime': 0.2, 'lockstep': 0.5}
+# lockstep longer, for a loaded machine: with 0.5 s, two test suites running at once lost the
+# last dozen answers of a lockstep run (the recorder, starved, had not received them yet when
+# the controller stopped). The recorder, stopped last, then takes whatever DDS still holds for
+# it (recorder_node.drain).
+DRAIN_TIME = {'realtime': 0.2, 'lockstep': 3.0}
 PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a terminal
 # s the nodes get to stop on a terminal's Ctrl-C (sent to the whole process group) before the
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.

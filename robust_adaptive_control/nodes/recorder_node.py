@@ -43,9 +43,10 @@ DEFAULT_TOPICS = [
     'joint_states', 'effort_commands', 'end_effector', 'reference', 'controller/state',
     'controller/failures', 'trajectory/path', 'simulator/status', 'diagnostics', '/clock',
     '/parameter_events']
-# Keep-last depth of each subscription: 1 s of a 1 kHz topic waits while the process is starved
-# of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept).
-SUBSCRIPTION_DEPTH = 1000
+# Keep-last depth of each subscription: 4 s of a 1 kHz topic wait while the process is starved
+# of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept; with 1000, two test
+# suites running at once lost 365 of 5962 joint_states of a lockstep run).
+SUBSCRIPTION_DEPTH = 4000
 SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
 # On SIGINT/SIGTERM the recorder first takes what DDS still holds for it (a lagging recorder can
 # be up to SUBSCRIPTION_DEPTH messages behind): it stops once no message came for DRAIN_IDLE,

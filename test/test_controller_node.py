@@ -640,19 +640,33 @@ def test_a_state_older_than_the_newest_is_ignored_and_counted(rig):
     assert r.probe.tags[-1] == 21 * 1_000_000
 
 
+def stalled(rig, horizon, **params):
+    """
+    Return a rig with the stall rule on, state 100 answered, and the arm state for 2 s later.
+
+    :param horizon: the reference is buffered up to this time (s).
+    """
+    r = rig(late__missed=3, late__stall_gap=0.05, **params)
+    r.reference(circle_window(0.0, horizon))
+    q, qd = arm_state(0)
+    r.answer(100, q, qd)
+    return r, *arm_state(5)
+
+
+def plain_command(k, q, qd):
+    """Return the law's own command for state k, without the late-state rules (a mirror)."""
+    reference = lambda t: circle_reference(CIRCLE, t)  # noqa: E731
+    return arm_mirror().step(stamp_seconds(k), q, qd, reference).command
+
+
 def test_a_stall_is_answered_by_a_rejoin_without_a_torque_step(rig):
     # Default late-state rules: a gap of 2 s since the last answered state is a stall. The
     # first answer after it rejoins the reference from the present state, and its torque
     # differs from zero by at most late.torque_rate * dt = 200 N m/s * 1 ms = 0.2 N m, where
     # the plain law asks for several N m at this state (checked against a mirror law).
-    r = rig(late__missed=3, late__stall_gap=0.05)
-    r.reference(circle_window(0.0, 3.0))
-    q, qd = arm_state(0)
-    r.answer(100, q, qd)
-    q2, qd2 = arm_state(5)
+    r, q2, qd2 = stalled(rig, 3.0)
     command = r.answer(2100, q2, qd2)
-    plain = arm_mirror().step(stamp_seconds(2100), q2, qd2,
-                              lambda t: circle_reference(CIRCLE, t)).command
+    plain = plain_command(2100, q2, qd2)
     assert max(abs(c) for c in plain) > 1.0
     assert max(abs(c) for c in command) <= 0.2 + 1e-12
     assert r.controller.totals()['stalls'] == 1
@@ -663,11 +677,7 @@ def test_a_stall_whose_first_state_waits_is_still_rejoined(rig):
     # was stopped too, its reference backlog not read): that state waits and a newer one
     # replaces it, one step later, so by itself "fresh". It takes the resume over: the first
     # answer after the stall is still a rejoin (torque within the rate limit), counted once.
-    r = rig(late__missed=3, late__stall_gap=0.05, reference_timeout=60.0)
-    r.reference(circle_window(0.0, 2.0))
-    q, qd = arm_state(0)
-    r.answer(100, q, qd)
-    q2, qd2 = arm_state(5)
+    r, q2, qd2 = stalled(rig, 2.0, reference_timeout=60.0)  # 2100 not covered yet
     count = len(r.probe.commands)
     r.probe.state(2100, q2, qd2)  # beyond the buffered reference: kept, not answered
     r.spin(r.executor, lambda: r.controller._pending is not None
@@ -679,8 +689,7 @@ def test_a_stall_whose_first_state_waits_is_still_rejoined(rig):
     assert r.controller._pending.timing.kind == 'resume'
     r.reference(circle_window(1.0, 3.0))
     command = r.answer(2101, q2, qd2)
-    plain = arm_mirror().step(stamp_seconds(2101), q2, qd2,
-                              lambda t: circle_reference(CIRCLE, t)).command
+    plain = plain_command(2101, q2, qd2)
     assert max(abs(c) for c in plain) > 1.0
     assert max(abs(c) for c in command) <= 0.2 + 1e-12
     assert r.controller.totals()['stalls'] == 1

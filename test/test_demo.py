@@ -51,6 +51,7 @@ from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import SCENARIOS
 from robust_adaptive_control.recording.bag_reader import message_counts
 from robust_adaptive_control.scenarios import run_scenario
+from support import processes
 from support.realtime import realtime_slot
 
 DT = 1e-3
@@ -132,12 +133,9 @@ def start_demo(output: Path, *args: str) -> subprocess.Popen:
 def finish_demo(proc: subprocess.Popen, output: Path, scenario: str) -> DemoRun:
     """Wait for ``demo``; kill its whole session if it hangs."""
     try:
-        out, err = proc.communicate(timeout=DEMO_TIMEOUT)
+        out, err = processes.finish(proc, DEMO_TIMEOUT)  # kills its session on a timeout
     except subprocess.TimeoutExpired as timeout:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s:\n{out}\n{err}'
-                             ) from timeout
+        raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s (killed)') from timeout
     return DemoRun(proc.returncode, out, err, output, scenario)
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 import json
 import math
-import os
 from pathlib import Path
 import re
 import signal
@@ -33,6 +32,7 @@ from robust_adaptive_control.analysis.stall import stall_metrics
 from robust_adaptive_control.cli import demo
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.launch_common import config_file
+from support import processes
 from support.realtime import realtime_slot
 
 DT = 1e-3
@@ -412,11 +412,9 @@ def stall_run(tmp_path_factory) -> StallRun:
              *STALL_ARGS], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             start_new_session=True)
         try:
-            out, err = proc.communicate(timeout=DEMO_TIMEOUT)
+            out, err = processes.finish(proc, DEMO_TIMEOUT)  # kills its session on a timeout
         except subprocess.TimeoutExpired as timeout:
-            os.killpg(proc.pid, signal.SIGKILL)
-            out, err = proc.communicate()
-            raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s:\n{out}\n{err}'
+            raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s (killed)'
                                  ) from timeout
     return StallRun(proc.returncode, out, err, output)
 

@@ -297,6 +297,11 @@ def test_stale_states_stop_the_commands(rig, spin):
     spin(r.executor, lambda: any(d.status[0].message.startswith('stale')
                                  for d in r.probe.diagnostics),
          message='diagnostics never reported the stale state')
+    values = {kv.key: kv.value for kv in r.probe.diagnostics[-1].status[0].values}
+    # The late-state counters; no clock shift from two states read by hand.
+    assert (values['clock_shifts'], values['clock_shift_ms']) == ('0', '0.000')
+    assert {'late_states', 'stale_states', 'stalls', 'state_age_max_ms'} <= set(values)
+    assert r.controller.totals()['clock_shifts'] == 0
     # A fresh state is answered again (its command is computed by the law: see ~/state).
     r.probe.state(1, *arm_state(1))
     signals = r.signals_at(1)

@@ -89,6 +89,70 @@ def test_fresh_late_stale_resume_and_old_states():
     assert (v.kind, v.missed) == (timing.RESUME, 1999)
 
 
+def test_a_stall_of_the_whole_machine_costs_a_few_states_not_a_window():
+    # Measured on a loaded 2-CPU VM: both processes stopped for 332 ms. The controller had
+    # missed 0.649 and 0.650; it read 0.651 332 ms late; the simulator had skipped the periods
+    # (its clock now lags wall time by 332 ms), so every later state comes live at a new offset.
+    st = StateTiming(TimingSettings(dt=DT))
+    assert feed(st, 0, 649, lag=2e-4).kind == timing.FRESH
+    kinds = [st.observe(k * DT, 100.0 + k * DT + 2e-4 + 0.332).kind for k in range(651, 654)]
+    assert kinds == [timing.STALE] * 3  # one of them could be a backlog: not answered
+    v = st.observe(654 * DT, 100.0 + 654 * DT + 2e-4 + 0.332)
+    assert (v.kind, v.missed) == (timing.LATE, 5) and v.age < 1e-9  # a live stream: answered
+    assert st.clock_shifts == 1 and st.clock_shift_total == pytest.approx(0.332, abs=1e-9)
+    # From then on fresh, and the clock still counts as realtime (the shift is not a rate).
+    assert {st.observe(k * DT, 100.0 + k * DT + 2e-4 + 0.332).kind
+            for k in range(655, 1655)} == {timing.FRESH}
+    assert st.realtime_clock
+    # Without the rule the 332 ms offset made these states stale until the window forgot the
+    # old minimum: 100 to 250 states (the rule off: SHIFT_RUN beyond any run).
+    old = StateTiming(TimingSettings(dt=DT))
+    feed(old, 0, 649, lag=2e-4)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(timing, 'SHIFT_RUN', 10**9)
+        stale = sum(old.observe(k * DT, 100.0 + k * DT + 2e-4 + 0.332).kind == timing.STALE
+                    for k in range(651, 1651))
+    assert stale >= 100
+
+
+def test_skipped_periods_of_a_loaded_simulator_freeze_no_adaptation_for_long():
+    # Ten skips of 4 ms (the simulator woke up late and dropped the periods): each moves its
+    # clock 4 ms behind wall time. Late (adaptation frozen) for a few states after each, then
+    # fresh again.
+    st = StateTiming(TimingSettings(dt=DT))
+    feed(st, 0, 600, lag=2e-4)
+    kinds = []
+    for k in range(600, 3600):
+        shift = 4e-3 * min(10, max(0, (k - 600) // 300 + 1))
+        kinds.append(st.observe(k * DT, 100.0 + k * DT + 2e-4 + shift).kind)
+    assert set(kinds) <= {timing.FRESH, timing.LATE}
+    assert kinds.count(timing.LATE) <= 10 * (timing.SHIFT_RUN - 1)
+    assert st.clock_shifts == 10 and st.clock_shift_total == pytest.approx(0.04, abs=1e-9)
+    assert st.realtime_clock
+
+
+def test_a_backlog_read_in_a_burst_is_no_clock_shift():
+    # Ten states read at one instant 30 ms after the last of them was published (a reader that
+    # stalled with a deep queue): their offsets are a period apart, not a live stream. They
+    # are late; the stream after them is fresh against the old minimum.
+    st = StateTiming(TimingSettings(dt=DT))
+    feed(st, 0, 600, lag=2e-4)
+    burst = 100.0 + 609 * DT + 2e-4 + 0.03
+    verdicts = [st.observe(k * DT, burst) for k in range(600, 610)]
+    assert {v.kind for v in verdicts} == {timing.LATE}
+    assert min(v.age for v in verdicts) == pytest.approx(0.03, abs=1e-9)
+    assert st.clock_shifts == 0
+    assert feed(st, 610, 700, lag=2e-4).kind == timing.FRESH
+
+
+def test_a_lockstep_controller_follows_no_clock_shift():
+    # late.wall_clock false (lockstep): ages are never judged, so nothing is followed.
+    st = StateTiming(TimingSettings(dt=DT, wall_clock=False))
+    feed(st, 0, 600, lag=2e-4)
+    assert feed(st, 600, 700, lag=0.1).kind == timing.FRESH
+    assert st.clock_shifts == 0
+
+
 def test_an_unanswered_resume_passes_to_the_state_that_replaces_it():
     resume = TimingVerdict(timing.RESUME, 0.0, 1999)
     fresh = TimingVerdict(timing.FRESH, 0.001, 0)

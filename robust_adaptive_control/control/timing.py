@@ -24,6 +24,17 @@ The age is the wall-clock delay of a state beyond the fastest delivery seen rece
 t`` minus its minimum over the last two windows of ``WINDOW`` states. It is only defined while
 simulation time runs at wall-clock speed (within ``RATE_TOLERANCE``), i.e. against a realtime
 simulator; a lockstep run has no age (0) and only its stamps count.
+
+The simulator's clock can move against the wall clock: a realtime simulator that wakes up late
+skips the periods it missed, so its simulation time then lags wall time by that much for the
+rest of the run (a 332 ms stall of the whole machine, or a few 3 ms skips under load). Every
+later state would look that much older than the fastest delivery, be judged late or, after
+missed steps, stale, and the controller would stop answering a live stream until the window
+forgot the old minimum (up to 500 states; measured: 100 to 250 ms of unanswered states, the
+plant braking, then a rejoin). So a **clock shift** is recognised: ``SHIFT_RUN`` consecutive
+stamps (one step apart) whose ``now - t`` agree within one period are a live stream, not a
+backlog (a burst read at once has offsets a period apart per state); when even the fastest of
+them is more than ``late_age`` above the minimum, the minimum moves up to it.
 """
 
 from __future__ import annotations
@@ -40,6 +51,7 @@ from robust_adaptive_control.control.reference_model import ReferenceModel
 from robust_adaptive_control.dynamics import planar_arm
 
 WINDOW = 250  # states per window of the minimum delivery offset (0.25 s at 1 kHz)
+SHIFT_RUN = 4  # consecutive states at one offset that show the simulator's clock has moved
 RATE_TOLERANCE = 0.05  # |d(sim time)/d(wall time) - 1| below which the clock is realtime
 FRESH, LATE, STALE, RESUME, OLD = 'fresh', 'late', 'stale', 'resume', 'old'
 
@@ -137,8 +149,15 @@ class StateTiming:
         self._min_cur = math.inf
         self._count = 0
         self._block_start: tuple[float, float] | None = None
+        self._window_shift = 0.0  # clock shifts recognised in the current window (s)
+        self._seen_t: float | None = None  # stamp of the newest state read (answered or not)
+        self._run_len = 0  # consecutive stamps read at about one offset
+        self._run_first = 0.0
+        self._run_min = 0.0
         self.realtime_clock = False
         self.max_age = 0.0
+        self.clock_shifts = 0  # clock shifts recognised (count)
+        self.clock_shift_total = 0.0  # their sum (s): how far simulation time fell behind
 
     def observe(self, t: float, now: float) -> TimingVerdict:
         """
@@ -152,6 +171,7 @@ class StateTiming:
             return TimingVerdict(OLD, 0.0, 0)
         missed = 0 if last is None else max(0, round((t - last) / s.dt) - 1)
         offset = now - t
+        self._follow_shift(t, offset)
         self._window(t, now, offset)
         age = (max(0.0, offset - min(self._min_prev, self._min_cur))
                if self.realtime_clock and s.wall_clock else 0.0)
@@ -168,6 +188,28 @@ class StateTiming:
             return TimingVerdict(LATE, age, missed)
         return TimingVerdict(FRESH, age, missed)
 
+    def _follow_shift(self, t: float, offset: float) -> None:
+        """Move the minimum offset up when a live stream shows the clock has shifted."""
+        s = self.settings
+        if not s.wall_clock:
+            return  # ages are never judged: nothing to follow
+        seen, self._seen_t = self._seen_t, t
+        if seen is not None and round((t - seen) / s.dt) == 1 \
+                and abs(offset - self._run_first) <= s.dt:
+            self._run_len += 1
+            if offset < self._run_min:
+                self._run_min = offset
+        else:
+            self._run_len, self._run_first, self._run_min = 1, offset, offset
+        if self._run_len < SHIFT_RUN:
+            return
+        shift = self._run_min - min(self._min_prev, self._min_cur)
+        if math.isfinite(shift) and shift > s.late_age:
+            self._min_prev = self._min_cur = self._run_min
+            self._window_shift += shift
+            self.clock_shifts += 1
+            self.clock_shift_total += shift
+
     def _window(self, t: float, now: float, offset: float) -> None:
         if offset < self._min_cur:
             self._min_cur = offset
@@ -178,10 +220,12 @@ class StateTiming:
         if self._count < WINDOW:
             return
         t0, now0 = self._block_start
-        wall = now - now0
+        # The clock runs at wall speed apart from the shifts recognised in the window.
+        wall = now - now0 - self._window_shift
         self.realtime_clock = wall > 0.0 and abs((t - t0) / wall - 1.0) < RATE_TOLERANCE
         self._min_prev, self._min_cur = self._min_cur, math.inf
         self._count = 0
+        self._window_shift = 0.0
         self._block_start = (t, now)
 
 

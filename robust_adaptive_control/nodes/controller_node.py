@@ -516,8 +516,14 @@ class ControllerNode(Node):
             self._reject(self._value_problem(q, qd))
             return
         t = sec + nanosec * 1e-9
+        shifts = self._timing.clock_shifts
         verdict = self._timing.observe(t, now)
         kind = verdict.kind
+        if self._timing.clock_shifts != shifts:
+            self._log('clock shift', f'the simulation clock is '
+                      f'{self._timing.clock_shift_total * 1e3:.1f} ms behind wall time in all '
+                      f'(the simulator skipped periods; {self._timing.clock_shifts} shift(s)): '
+                      'state ages are measured from the new offset', period=LATE_LOG_PERIOD)
         if kind is not timing.FRESH and not self._untimely(key, t, verdict):
             return
         if self._pending is not None:  # replaced before it was answered: keep its resume
@@ -913,6 +919,8 @@ class ControllerNode(Node):
             'missed_steps': str(totals['missed']),
             'rate_limited_steps': str(self._late.rate_limited),
             'state_age_max_ms': f'{self._timing.max_age * 1e3:.3f}',
+            'clock_shifts': str(self._timing.clock_shifts),
+            'clock_shift_ms': f'{self._timing.clock_shift_total * 1e3:.3f}',
             'realtime_clock': str(self._timing.realtime_clock).lower(),
             'rejoining': str(self._late.rejoining(self._latest_t())).lower(),
         }
@@ -937,6 +945,7 @@ class ControllerNode(Node):
         out = {key: self._totals[key] + getattr(counters, key) for key in TOTAL_KEYS}
         out['rate_limited'] = self._late.rate_limited
         out['state_age_max_us'] = round(self._timing.max_age * 1e6)
+        out['clock_shifts'] = self._timing.clock_shifts
         return out
 
     def summary(self) -> str:

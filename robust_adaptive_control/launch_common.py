@@ -34,7 +34,7 @@ REALTIME_PRIORITY = 20  # SCHED_FIFO priority of the simulator loop where permit
 # The controller runs one SCHED_FIFO level below the simulator: the plant's period comes first,
 # the controller's answer next, everything else (recorder, trajectory, the demo) after both.
 CONTROLLER_PRIORITY_OFFSET = 1
-LOW_PRIORITY_NICE = 10  # niceness added to the recorder and the trajectory node in realtime
+LOW_PRIORITY_NICE = 10  # added to the recorder and the trajectory node: realtime, no FIFO
 LOW_PRIORITY_NODES = ('recorder', 'trajectory')
 BUSY_WAIT_FIFO = 0.0  # s polled per period under SCHED_FIFO: none, the wake-up is precise
 BUSY_WAIT_NORMAL = 0.0  # s at normal priority: sleep (polling gains nothing on 2 cores)
@@ -161,18 +161,28 @@ class RealtimeSettings:
         return below if below > 0 else 0
 
 
-def niceness(node: str, mode: str) -> int:
+def niceness(node: str, mode: str, priority: int = 0) -> int:
     """
     Return the niceness added to a node's process (0 for none).
 
-    :data:`LOW_PRIORITY_NICE` for the recorder and the trajectory node in realtime, else 0.
+    :data:`LOW_PRIORITY_NICE` for the recorder and the trajectory node in realtime without
+    SCHED_FIFO, else 0.
 
-    The loop is simulator <-> controller; in realtime the recorder and the trajectory node must
-    not take a CPU from it (with or without SCHED_FIFO: without it, nice is what orders the
-    processes). In lockstep the loop waits for every node, the recorder included, so nothing
-    is lowered there.
+    The loop is simulator <-> controller. Without SCHED_FIFO, nice is what orders the processes:
+    the recorder and the trajectory node must not take a CPU from the loop. With SCHED_FIFO
+    (``priority`` > 0) the loop preempts every normal process anyway, and lowering the recorder
+    only starves it against a user's other work, which the loop then pays for: measured on 2
+    CPUs with one CPU burner per core, 6 runs each, the simulator overran 19-82 periods per run
+    with the recorder and the trajectory node at nice 10 and 5-11 with them at 0 (every band
+    held in both; verdict PASS 1/6 against 6/6; docs/simulator.md). In lockstep the loop waits
+    for every node, the recorder included, so nothing is lowered there.
+
+    :param node: node name.
+    :param mode: ``realtime`` or ``lockstep``.
+    :param priority: the simulator's SCHED_FIFO priority, 0 for the normal scheduler.
     """
-    return LOW_PRIORITY_NICE if mode == 'realtime' and node in LOW_PRIORITY_NODES else 0
+    lowered = mode == 'realtime' and node in LOW_PRIORITY_NODES and priority <= 0
+    return LOW_PRIORITY_NICE if lowered else 0
 
 
 def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None = None,
@@ -287,14 +297,14 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
                                        or str(stamped_path(f'{scenario}_')))
     nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
                         parameters=[str(config_file(name)), overrides[name]],
-                        **_nice_prefix(name, mode))
+                        **_nice_prefix(name, mode, priority))
              for name in NODES if record or name != 'recorder'}
     return [*nodes.values(), *_end_rules(nodes)]
 
 
-def _nice_prefix(node: str, mode: str) -> dict[str, str]:
+def _nice_prefix(node: str, mode: str, priority: int) -> dict[str, str]:
     """``prefix='nice -n 10'`` for a node run at lower priority (:func:`niceness`), else none."""
-    nice = niceness(node, mode)
+    nice = niceness(node, mode, priority)
     return {'prefix': f'nice -n {nice}'} if nice else {}
 
 

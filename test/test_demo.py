@@ -346,9 +346,12 @@ def test_default_realtime_run(runs):
     assert (record['mode'], record['processes']) == ('realtime', 'separate')
     assert record['realtime_priority'] in (0, 20)
     assert record['controller_realtime_priority'] == (19 if record['realtime_priority'] else 0)
-    # Recorder, trajectory and the demo's monitor 10 nicer than the loop's two nodes.
+    # The demo's monitor 10 nicer than the loop's two nodes; recorder and trajectory too, but
+    # only without SCHED_FIFO (with it the loop comes first anyway).
     nice = record['nice']
-    assert nice['recorder'] == nice['trajectory'] == nice['demo'] == nice['simulator'] + 10
+    lowered = 0 if record['realtime_priority'] else 10
+    assert nice['recorder'] == nice['trajectory'] == nice['simulator'] + lowered
+    assert nice['demo'] == nice['simulator'] + 10
     assert nice['controller'] == nice['simulator']
     verdict = record['verdict']
     assert 'no bands for this duration' in verdict['line']  # a 2 s reference: no bands

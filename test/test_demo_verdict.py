@@ -253,12 +253,15 @@ def test_the_demo_options_give_the_controller_its_priority(tmp_path):
     assert composed.parameters()['simulator']['realtime_priority'] == 20
 
 
-def test_only_recorder_and_trajectory_are_niced_and_only_in_realtime():
+def test_only_recorder_and_trajectory_are_niced_and_only_in_realtime_without_fifo():
     assert LOW_PRIORITY_NICE == 10
-    assert {n: niceness(n, 'realtime') for n in ('recorder', 'trajectory', 'controller',
-                                                 'simulator')} == {
+    nodes = ('recorder', 'trajectory', 'controller', 'simulator')
+    assert {n: niceness(n, 'realtime') for n in nodes} == {
         'recorder': 10, 'trajectory': 10, 'controller': 0, 'simulator': 0}
-    assert all(niceness(n, 'lockstep') == 0 for n in ('recorder', 'trajectory'))
+    # Under SCHED_FIFO the loop comes first anyway: nobody is lowered (docs/demo.md).
+    assert {n: niceness(n, 'realtime', 20) for n in nodes} == dict.fromkeys(nodes, 0)
+    assert all(niceness(n, 'lockstep', p) == 0
+               for n in ('recorder', 'trajectory') for p in (0, 20))
 
 
 @pytest.mark.ros

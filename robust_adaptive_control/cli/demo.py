@@ -35,10 +35,10 @@ measured); 130 interrupted (Ctrl-C, SIGTERM).
 
 Priorities (realtime): the loop is simulator <-> controller. Where SCHED_FIFO is permitted the
 simulator loop runs at :data:`..launch_common.REALTIME_PRIORITY` and the controller one below
-(:attr:`..launch_common.RealtimeSettings.controller_priority`); the recorder and the trajectory
-node are started under ``nice -n 10`` and, once every node is started, this process (the
-monitor) lowers its own threads by 10 too, with or without SCHED_FIFO. docs/demo.md describes
-the options and the output folder.
+(:attr:`..launch_common.RealtimeSettings.controller_priority`); without SCHED_FIFO the recorder
+and the trajectory node are started under ``nice -n 10`` (:func:`..launch_common.niceness`) and,
+once every node is started, this process (the monitor) lowers its own threads by 10, with or
+without SCHED_FIFO. docs/demo.md describes the options and the output folder.
 """
 
 from __future__ import annotations
@@ -914,7 +914,8 @@ class ProcessRun:
     def _launch(self, name: str) -> None:
         self.procs[name] = NodeProcess(name, ros_arguments(name, self.parameters[name]),
                                        self.options.logs / f'{name}.log', self.env,
-                                       nice=niceness(name, self.options.mode))
+                                       nice=niceness(name, self.options.mode,
+                                                     self.options.realtime.priority))
 
     def _lower_monitor(self) -> None:
         """

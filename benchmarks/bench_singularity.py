@@ -20,6 +20,7 @@ import time
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.planning import singularity as sg
+from robust_adaptive_control.planning import singularity_cache as sc
 from robust_adaptive_control.planning.circle import circle_reference
 from robust_adaptive_control.planning.circle import CircleParams
 
@@ -34,8 +35,8 @@ def _times(fn: Callable[[], object], repeats: int) -> list[float]:
 
 
 def _disk_hit(params: PlanarArmParams) -> None:
-    sg.clear_memory_cache()
-    sg.get_singularity_map(params)
+    sc.clear_memory_cache()
+    sc.get_singularity_map(params)
 
 
 def _per_call(fn: Callable[[], object], calls: int) -> float:
@@ -47,14 +48,14 @@ def _per_call(fn: Callable[[], object], calls: int) -> float:
 
 def _map_timings(repeats: int, folder: str) -> dict[str, float]:
     params = nominal_arm('default')
-    sg.clear_memory_cache()
+    sc.clear_memory_cache()
     uncached = _times(lambda: sg.compute_singularity_map(params), repeats)
     first = _times(lambda: _disk_hit(params), 1)  # computes and writes the file
     disk = _times(lambda: _disk_hit(params), repeats)
-    memory = _times(lambda: sg.get_singularity_map(params), repeats)
-    smap = sg.get_singularity_map(params)
+    memory = _times(lambda: sc.get_singularity_map(params), repeats)
+    smap = sc.get_singularity_map(params)
     check = _times(lambda: sg.check_circle(smap, CircleParams()), repeats)
-    sg.clear_memory_cache()
+    sc.clear_memory_cache()
     return {
         'uncached_median_s': statistics.median(uncached), 'uncached_min_s': min(uncached),
         'first_get_with_write_s': first[0],
@@ -67,16 +68,16 @@ def _map_timings(repeats: int, folder: str) -> dict[str, float]:
 
 def run(repeats: int) -> dict[str, float]:
     """Return median (and min) wall times in seconds, with a private temporary disk cache."""
-    saved = os.environ.get(sg.CACHE_ENV)
+    saved = os.environ.get(sc.CACHE_ENV)
     try:
         with tempfile.TemporaryDirectory() as folder:
-            os.environ[sg.CACHE_ENV] = folder
+            os.environ[sc.CACHE_ENV] = folder
             result = _map_timings(repeats, folder)
     finally:
         if saved is None:
-            os.environ.pop(sg.CACHE_ENV, None)
+            os.environ.pop(sc.CACHE_ENV, None)
         else:
-            os.environ[sg.CACHE_ENV] = saved
+            os.environ[sc.CACHE_ENV] = saved
     circle = CircleParams()
     result['circle_reference_per_call_s'] = _per_call(lambda: circle_reference(circle, 1.7),
                                                       100_000)

@@ -23,7 +23,7 @@ from hypothesis import settings
 import pytest
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
-from robust_adaptive_control.planning.singularity import CACHE_ENV
+from robust_adaptive_control.planning.singularity_cache import CACHE_ENV
 from support import processes
 
 # Set before any test module imports rclpy, so child processes inherit them too. The id stays
@@ -34,6 +34,16 @@ os.environ.update(domain_environment(
 # start too; removed at the end of the run.
 _CACHE = tempfile.mkdtemp(prefix='rac_test_cache_')
 os.environ[CACHE_ENV] = _CACHE
+
+@pytest.fixture
+def private_map_cache(tmp_path, monkeypatch):
+    """Give one test an empty singularity-map cache: disk in tmp_path/cache, memory cleared."""
+    from robust_adaptive_control.planning.singularity_cache import clear_memory_cache
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / 'cache'))
+    clear_memory_cache()
+    yield tmp_path / 'cache'
+    clear_memory_cache()
+
 
 settings.register_profile(
     'ci', max_examples=30, deadline=None, derandomize=True,

@@ -19,8 +19,8 @@ from robust_adaptive_control.planning.reference_source import plan_circle
 from robust_adaptive_control.planning.reference_source import plan_sine
 from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.planning.singularity import check_path
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import NONSINGULAR
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 FULL = (False, False, False)
 JOINT3_FAILED = (False, False, True)

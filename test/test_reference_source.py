@@ -15,9 +15,9 @@ from robust_adaptive_control.planning.reference_source import plan_sine
 from robust_adaptive_control.planning.sine import sine_reference
 from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.planning.singularity import check_circle
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import NONSINGULAR
 from robust_adaptive_control.planning.singularity import SEMI_SINGULAR
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 BLEND = 0.5
 

@@ -1,6 +1,8 @@
 """
 Tests of planning.singularity: the dynamic-singularity map and path check of theory 1.5.
 
+Its caches are tested in test_singularity_cache.py.
+
 Analytic anchors (theory 1.3): with joint 3 passive,
 det D_a = l1 l2 (1 - kappa) sin q2 / det Mbar_a, so the singular set is q2 in {0, pi} for every
 q3 whatever the link data (kappa != 1). With all
@@ -8,7 +10,6 @@ joints active, D_a = J M^-1 loses rank only where J does: all links collinear.
 """
 
 import itertools
-import logging
 import math
 
 import numpy as np
@@ -32,15 +33,6 @@ OTHER_B = PlanarArmParams(lengths=(0.4, 0.5, 0.3), com=(0.2, 0.3, 0.3), masses=(
                           inertias=(0.008, 0.008, 0.01), passive=(False, False, True))
 SPLITS = [(False, False, True), (False, True, False), (True, False, False),
           (False, False, False)]
-
-
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path, monkeypatch):
-    """Every test gets an empty disk cache in tmp_path and an empty memory cache."""
-    monkeypatch.setenv(sg.CACHE_ENV, str(tmp_path / 'cache'))
-    sg.clear_memory_cache()
-    yield
-    sg.clear_memory_cache()
 
 
 @pytest.fixture(scope='module')
@@ -276,123 +268,3 @@ def test_occupancy_fallback_agrees_with_radius_map():
                      for r in (0.1, 0.3, 0.7, 1.0, 1.3) for a in np.linspace(0, 6, 12)])
     codes = omap.classify(ring).reshape(5, 12)
     assert np.all(codes[:2] == sg.NONSINGULAR) and np.all(codes[2:] == sg.SEMI_SINGULAR)
-
-
-# ---------------------------------------------------------------- caches
-
-
-def test_memory_and_disk_cache(tmp_path):
-    first = sg.get_singularity_map(NOMINAL, resolution_deg=1.0)
-    assert sg.get_singularity_map(NOMINAL, resolution_deg=1.0) is first
-    files = list((tmp_path / 'cache').glob('singularity_map_*.npz'))
-    assert [f.name for f in files] == [f'singularity_map_{first.key}.npz']
-    sg.clear_memory_cache()
-    loaded = sg.get_singularity_map(NOMINAL, resolution_deg=1.0)
-    assert loaded is not first
-    assert loaded.key == first.key and loaded.nonsingular_radius == first.nonsingular_radius
-    for name in ('g', 'singular', 'bin_classes'):
-        assert np.array_equal(getattr(loaded, name), getattr(first, name))
-    assert np.array_equal(loaded.axes[0], first.axes[0])
-    assert not loaded.g.flags.writeable
-
-
-def test_cache_is_keyed(tmp_path):
-    base = sg.get_singularity_map(NOMINAL, resolution_deg=1.0)
-    looser = sg.get_singularity_map(NOMINAL, eps_d=1.0, resolution_deg=1.0)
-    assert looser.key != base.key and looser.eps_d == 1.0
-    assert looser.singular.sum() > base.singular.sum()
-    assert looser.nonsingular_radius < base.nonsingular_radius
-    assert len(list((tmp_path / 'cache').glob('*.npz'))) == 2
-    keys = {sg.singularity_map_key(NOMINAL, resolution_deg=1.0),
-            sg.singularity_map_key(NOMINAL, resolution_deg=0.5),
-            sg.singularity_map_key(REAL, resolution_deg=1.0),
-            sg.singularity_map_key(NOMINAL.with_passive((False, False, False)), 1e-2, 1.0)}
-    assert len(keys) == 4
-    # Friction does not enter M or J, so it does not change the key.
-    rubbing = PlanarArmParams(lengths=NOMINAL.lengths, com=NOMINAL.com, masses=NOMINAL.masses,
-                              inertias=NOMINAL.inertias, passive=NOMINAL.passive,
-                              friction=(0.1, 0.1, 0.1))
-    assert sg.singularity_map_key(rubbing) == sg.singularity_map_key(NOMINAL)
-
-
-def test_corrupt_cache_file_is_recomputed(tmp_path, caplog):
-    key = sg.singularity_map_key(NOMINAL, resolution_deg=1.0)
-    folder = tmp_path / 'cache'
-    folder.mkdir()
-    (folder / f'singularity_map_{key}.npz').write_bytes(b'not a zip file at all')
-    with caplog.at_level(logging.WARNING):
-        smap = sg.get_singularity_map(NOMINAL, resolution_deg=1.0)
-    assert 'unreadable' in caplog.text
-    assert math.isclose(smap.nonsingular_radius, 0.49)
-    sg.clear_memory_cache()
-    assert np.array_equal(sg.get_singularity_map(NOMINAL, resolution_deg=1.0).g, smap.g)
-
-
-def test_foreign_cache_file_is_recomputed(tmp_path):
-    # A valid npz with the wrong key inside (e.g. copied by hand) is not trusted.
-    key = sg.singularity_map_key(NOMINAL, resolution_deg=2.0)
-    other = sg.compute_singularity_map(REAL, resolution_deg=2.0)
-    folder = tmp_path / 'cache'
-    folder.mkdir()
-    np.savez(folder / f'singularity_map_{key}.npz', key=np.array(other.key),
-             axes=np.stack(other.axes), g=other.g, singular=other.singular,
-             bin_classes=other.bin_classes)
-    smap = sg.get_singularity_map(NOMINAL, resolution_deg=2.0)
-    assert smap.key == key
-    assert np.array_equal(smap.g, sg.compute_singularity_map(NOMINAL, resolution_deg=2.0).g)
-
-
-def test_unwritable_cache_does_not_crash(tmp_path, monkeypatch, caplog):
-    blocker = tmp_path / 'a_file'
-    blocker.write_text('not a folder')
-    monkeypatch.setenv(sg.CACHE_ENV, str(blocker / 'cache'))
-    with caplog.at_level(logging.WARNING):
-        smap = sg.get_singularity_map(NOMINAL, resolution_deg=2.0)
-    assert 'could not write' in caplog.text
-    assert smap.nonsingular_radius > 0.4
-
-
-def test_cache_directory_resolution(tmp_path, monkeypatch):
-    monkeypatch.setenv(sg.CACHE_ENV, str(tmp_path / 'x'))
-    assert sg.cache_directory() == tmp_path / 'x'
-    monkeypatch.delenv(sg.CACHE_ENV)
-    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
-    assert sg.cache_directory() == tmp_path / 'xdg' / 'robust_adaptive_control'
-    monkeypatch.delenv('XDG_CACHE_HOME')
-    monkeypatch.setenv('HOME', str(tmp_path / 'home'))
-    assert sg.cache_directory() == tmp_path / 'home' / '.cache' / 'robust_adaptive_control'
-
-
-def test_memory_only_cache_writes_nothing(tmp_path):
-    smap = sg.get_singularity_map(NOMINAL, resolution_deg=2.0, use_disk_cache=False)
-    assert sg.get_singularity_map(NOMINAL, resolution_deg=2.0, use_disk_cache=False) is smap
-    assert not (tmp_path / 'cache').exists()
-
-
-def test_bad_settings_are_refused():
-    with pytest.raises(ValueError, match='eps_d'):
-        sg.get_singularity_map(NOMINAL, eps_d=-1.0)
-    with pytest.raises(ValueError, match='eps_d'):
-        sg.compute_singularity_map(NOMINAL, eps_d=math.nan)
-    with pytest.raises(ValueError, match='bin width'):
-        sg.compute_singularity_map(NOMINAL, bin_width=0.0)
-
-
-def test_failed_write_leaves_no_temporary_file(tmp_path, monkeypatch, caplog):
-    def full_disk(*args, **kwargs):
-        raise OSError(28, 'No space left on device')
-
-    monkeypatch.setattr(np, 'savez', full_disk)
-    with caplog.at_level(logging.WARNING):
-        smap = sg.get_singularity_map(NOMINAL, resolution_deg=2.0)
-    assert 'No space left' in caplog.text and smap.g.shape == (181, 181)
-    assert list((tmp_path / 'cache').iterdir()) == []
-
-
-def test_memory_cache_keeps_the_latest_maps():
-    maps = [sg.get_singularity_map(NOMINAL, eps_d=eps, resolution_deg=5.0, use_disk_cache=False)
-            for eps in (0.01, 0.02, 0.03, 0.04, 0.05)]
-    again = sg.get_singularity_map(NOMINAL, eps_d=0.05, resolution_deg=5.0, use_disk_cache=False)
-    assert again is maps[-1]
-    oldest = sg.get_singularity_map(NOMINAL, eps_d=0.01, resolution_deg=5.0, use_disk_cache=False)
-    assert oldest is not maps[0] and np.array_equal(oldest.g, maps[0].g)

@@ -5,17 +5,11 @@ import math
 
 import pytest
 from robust_adaptive_control.cli import singularity_map as cli
-from robust_adaptive_control.planning import singularity as sg
 
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 
 
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(sg.CACHE_ENV, str(tmp_path / 'cache'))
-    sg.clear_memory_cache()
-    yield
-    sg.clear_memory_cache()
+pytestmark = pytest.mark.usefixtures('private_map_cache')  # conftest.py
 
 
 def _read(folder):

@@ -41,6 +41,7 @@ from robust_adaptive_control.nodes.reference_conversions import trajectory_to_wi
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
 from robust_adaptive_control.planning import singularity
+from robust_adaptive_control.planning import singularity_cache
 from robust_adaptive_control.planning.circle import blend
 from robust_adaptive_control.planning.circle import circle_reference
 from robust_adaptive_control.planning.circle import CircleParams
@@ -78,15 +79,15 @@ OFFSET = CircleParams(center=(0.15, 0.0), radius=0.345)
 @pytest.fixture(scope='module', autouse=True)
 def private_map_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
-        patch.setenv(singularity.CACHE_ENV, str(tmp_path_factory.mktemp('map_cache')))
-        singularity.clear_memory_cache()
+        patch.setenv(singularity_cache.CACHE_ENV, str(tmp_path_factory.mktemp('map_cache')))
+        singularity_cache.clear_memory_cache()
         yield
-        singularity.clear_memory_cache()
+        singularity_cache.clear_memory_cache()
 
 
 @pytest.fixture
 def smap():
-    return singularity.get_singularity_map(nominal_arm('default'))
+    return singularity_cache.get_singularity_map(nominal_arm('default'))
 
 
 class Probe:
@@ -402,9 +403,9 @@ def test_exit_when_done_after_the_settle_time(make_node, probe):
 
 def test_map_comes_from_the_disk_cache(make_node, monkeypatch):
     make_node(TrajectoryNode)
-    folder = Path(os.environ[singularity.CACHE_ENV])
+    folder = Path(os.environ[singularity_cache.CACHE_ENV])
     assert list(folder.glob('singularity_map_*.npz'))
-    singularity.clear_memory_cache()
+    singularity_cache.clear_memory_cache()
 
     def no_recompute(*args, **kwargs):
         raise AssertionError('the map was recomputed although it is cached')
@@ -518,7 +519,7 @@ def test_controller_tracks_the_streamed_circle_in_lockstep(make_node, probe, spi
 
 
 def _split_radius(passive):
-    return singularity.get_singularity_map(nominal_arm('default').with_passive(passive)) \
+    return singularity_cache.get_singularity_map(nominal_arm('default').with_passive(passive)) \
         .nonsingular_radius
 
 

@@ -32,7 +32,7 @@ from robust_adaptive_control.analysis.bag_log import THETA_NAMES
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.dynamics.space_joint import ideal_gains
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
-from robust_adaptive_control.planning.singularity import get_singularity_map
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 Array = NDArray[np.float64]
 

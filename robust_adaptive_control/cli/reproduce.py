@@ -43,8 +43,8 @@ from robust_adaptive_control.analysis.bands import text_table
 from robust_adaptive_control.analysis.metrics import metrics
 from robust_adaptive_control.cli import singularity_map
 from robust_adaptive_control.planning.singularity import check_circle
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 from robust_adaptive_control.recording.names import stamped_path
 from robust_adaptive_control.scenarios import get_scenario
 from robust_adaptive_control.scenarios import MISMATCH_PATTERNS

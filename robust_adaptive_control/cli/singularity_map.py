@@ -4,7 +4,7 @@ Draw the dynamic-singularity map of the task arm (the analogue of Shin & Lee's F
 Writes ``singularity_map.png`` (left: log10 g over (q2, q3) with the eps_d contour; right: the
 Cartesian regions with the desired circle) and ``singularity_map.json`` (region radii, arm data,
 the circle check) into ``--output``. The map comes from the cache of
-:func:`robust_adaptive_control.planning.singularity.get_singularity_map`.
+:func:`robust_adaptive_control.planning.singularity_cache.get_singularity_map`.
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ from robust_adaptive_control.planning.circle import CircleParams
 from robust_adaptive_control.planning.singularity import check_circle
 from robust_adaptive_control.planning.singularity import DEFAULT_EPS_D
 from robust_adaptive_control.planning.singularity import DEFAULT_RESOLUTION_DEG
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import NONSINGULAR
 from robust_adaptive_control.planning.singularity import PathCheck
 from robust_adaptive_control.planning.singularity import SEMI_SINGULAR
 from robust_adaptive_control.planning.singularity import singular_band_half_width
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 Array = NDArray[np.float64]
 

@@ -55,8 +55,8 @@ from robust_adaptive_control.planning.failure_replan import POLICIES
 from robust_adaptive_control.planning.failure_replan import prefetch_failure_maps
 from robust_adaptive_control.planning.failure_replan import replan_after_failure
 from robust_adaptive_control.planning.reference_source import Plan
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import NONSINGULAR
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 NAN = float('nan')
 TASK_DIM = 2

@@ -72,8 +72,8 @@ from robust_adaptive_control.planning.reference_source import Verdict
 from robust_adaptive_control.planning.reference_stream import sample_window
 from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.planning.singularity import check_circle
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker

@@ -46,9 +46,9 @@ from robust_adaptive_control.planning.reference_source import Plan
 from robust_adaptive_control.planning.reference_source import TRANSITION_CHECK_STEP
 from robust_adaptive_control.planning.singularity import check_path
 from robust_adaptive_control.planning.singularity import DEFAULT_EPS_D
-from robust_adaptive_control.planning.singularity import get_singularity_map
 from robust_adaptive_control.planning.singularity import PathCheck
 from robust_adaptive_control.planning.singularity import SingularityMap
+from robust_adaptive_control.planning.singularity_cache import get_singularity_map
 
 POLICIES = ('stop', 'shrink', 'continue')
 ACTIONS = ('continue', 'stop', 'shrink', 'brake')

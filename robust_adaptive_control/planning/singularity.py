@@ -9,24 +9,18 @@ split), a per-configuration loop over :mod:`..dynamics.planar_arm` for other lin
 Step 2 classifies 5 mm radius bins of the tip images as reachable, semi-singular or
 nonsingular (planar shortcut: g and |p| do not depend on q1). Step 3 accepts a path only if
 every sample lies in a nonsingular bin. :func:`occupancy_map` is the general fallback of
-Step 2 (full joint grid rasterised into Cartesian cells). Maps are cached in memory and on disk.
+Step 2 (full joint grid rasterised into Cartesian cells). The caches (in memory and on disk)
+are :mod:`.singularity_cache`.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 import hashlib
 import itertools
 import json
-import logging
 import math
-import os
-from pathlib import Path
-import tempfile
-import threading
 from typing import Protocol
-import zipfile
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -43,7 +37,6 @@ Array = NDArray[np.float64]
 DEFAULT_EPS_D = 1e-2
 DEFAULT_RESOLUTION_DEG = 0.25
 DEFAULT_BIN_WIDTH = 0.005
-CACHE_ENV = 'RAC_CACHE_DIR'
 
 UNREACHABLE = 0
 SEMI_SINGULAR = 1
@@ -56,14 +49,8 @@ MAX_LOOP_POINTS = 200_000
 # Rows of the (q2, q3) grid per vectorised chunk: 24 x 1441 temporaries (280 kB) stay in cache;
 # measured 0.11 s per default map against 0.28 s unchunked (benchmarks/bench_singularity.py).
 _CHUNK_ROWS = 24
-_MEMORY_CACHE_SIZE = 4
-_CACHE_FORMAT = 2
-# What reading a truncated, corrupt or foreign npz file can raise: all mean 'recompute'.
-_BROKEN_FILE = (OSError, ValueError, KeyError, IndexError, EOFError, zipfile.BadZipFile)
+_CACHE_FORMAT = 2  # part of the map key: bump it when the stored arrays change
 
-_logger = logging.getLogger(__name__)
-_memory_cache: OrderedDict[str, SingularityMap] = OrderedDict()
-_memory_lock = threading.Lock()  # nodes may ask from several executor threads
 
 
 # ---------------------------------------------------------------- Step 1: g(q) on arrays
@@ -282,7 +269,7 @@ def singularity_map_key(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_D,
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:24]
 
 
-def _validate_settings(params: PlanarArmParams, eps_d: float, bin_width: float) -> None:
+def validate_map_settings(params: PlanarArmParams, eps_d: float, bin_width: float) -> None:
     _check_task_rank(params)
     if not math.isfinite(eps_d) or eps_d < 0.0:
         raise ValueError(f'eps_d must be a finite non-negative threshold (got {eps_d})')
@@ -290,7 +277,7 @@ def _validate_settings(params: PlanarArmParams, eps_d: float, bin_width: float) 
         raise ValueError(f'the radius bin width must be positive (got {bin_width} m)')
 
 
-def _bin_count(params: PlanarArmParams, bin_width: float) -> int:
+def bin_count(params: PlanarArmParams, bin_width: float) -> int:
     return int(math.floor(sum(params.lengths) / bin_width)) + 2
 
 
@@ -364,21 +351,21 @@ def compute_singularity_map(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_
         the general (n != 3) loop.
     """
     eps_d, bin_width = float(eps_d), float(bin_width)
-    _validate_settings(params, eps_d, bin_width)
+    validate_map_settings(params, eps_d, bin_width)
     axis = grid_axis(resolution_deg)
     if params.n != 3 and axis.size ** (params.n - 1) > MAX_LOOP_POINTS:
         raise ValueError(
             f'a {params.n}-link map at {resolution_deg} deg has {axis.size ** (params.n - 1)} '
             f'grid points; the general loop allows {MAX_LOOP_POINTS}: use a coarser resolution')
-    n_bins = _bin_count(params, bin_width)
+    n_bins = bin_count(params, bin_width)
     grid = _grid_3link if params.n == 3 else _grid_general
     g, singular, reached, semi = grid(params, axis, eps_d, bin_width, n_bins)
     classes = _classes(reached, semi)
-    return _frozen_map(params, eps_d, float(resolution_deg), bin_width,
+    return frozen_map(params, eps_d, float(resolution_deg), bin_width,
                        (axis,) * (params.n - 1), g, singular, classes)
 
 
-def _frozen_map(params: PlanarArmParams, eps_d: float, resolution_deg: float, bin_width: float,
+def frozen_map(params: PlanarArmParams, eps_d: float, resolution_deg: float, bin_width: float,
                 axes: tuple[Array, ...], g: NDArray[np.float32], singular: NDArray[np.bool_],
                 classes: NDArray[np.int8]) -> SingularityMap:
     """Build the map with read-only arrays (cached maps are shared between callers)."""
@@ -426,109 +413,6 @@ def singular_band_half_width(smap: SingularityMap, center: float = 0.0) -> Array
                 edges.append(abs(dist[idx]))
         out[j] = max(edges)
     return out
-
-
-# ---------------------------------------------------------------- caches
-
-
-def cache_directory() -> Path:
-    """
-    Folder of the on-disk map cache.
-
-    ``$RAC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/robust_adaptive_control``, else
-    ``~/.cache/robust_adaptive_control``.
-    """
-    override = os.environ.get(CACHE_ENV)
-    if override:
-        return Path(override)
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return Path(base) / 'robust_adaptive_control'
-
-
-def _cache_file(key: str) -> Path:
-    return cache_directory() / f'singularity_map_{key}.npz'
-
-
-def _save(smap: SingularityMap) -> None:
-    """Write atomically (temporary file, then rename); a failure only logs a warning."""
-    folder = cache_directory()
-    temporary = None
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, suffix='.tmp', delete=False) as handle:
-            temporary = Path(handle.name)
-            np.savez(handle, key=np.array(smap.key), axes=np.stack(smap.axes), g=smap.g,
-                     singular=smap.singular, bin_classes=smap.bin_classes)
-        temporary.chmod(0o644)  # mkstemp makes 0600; a cache may be shared by the user's tools
-        os.replace(temporary, _cache_file(smap.key))
-    except OSError as err:
-        _logger.warning('could not write the singularity-map cache in %s (%s); '
-                        'the map will be recomputed next time', folder, err)
-        if temporary is not None:
-            temporary.unlink(missing_ok=True)
-
-
-def _load(params: PlanarArmParams, key: str, eps_d: float, resolution_deg: float,
-          bin_width: float) -> SingularityMap | None:
-    """Read the cached map; None if absent, unreadable or inconsistent."""
-    path = _cache_file(key)
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if str(data['key']) != key:
-                raise ValueError('key mismatch')
-            axes = tuple(np.array(a) for a in data['axes'])
-            g = np.array(data['g'], dtype=np.float32)
-            singular = np.array(data['singular'], dtype=bool)
-            classes = np.array(data['bin_classes'], dtype=np.int8)
-        expected = (axes[0].size,) * (params.n - 1)
-        if len(axes) != params.n - 1 or g.shape != expected or singular.shape != expected \
-                or classes.shape != (_bin_count(params, bin_width),):
-            raise ValueError('array shapes do not match the arm')
-    except _BROKEN_FILE as err:
-        _logger.warning('ignoring the unreadable singularity-map cache file %s (%s)', path, err)
-        return None
-    return _frozen_map(params, eps_d, resolution_deg, bin_width, axes, g, singular, classes)
-
-
-def clear_memory_cache() -> None:
-    """Forget the maps held in this process (the disk cache stays)."""
-    with _memory_lock:
-        _memory_cache.clear()
-
-
-def get_singularity_map(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_D,
-                        resolution_deg: float = DEFAULT_RESOLUTION_DEG,
-                        bin_width: float = DEFAULT_BIN_WIDTH,
-                        use_disk_cache: bool = True) -> SingularityMap:
-    """
-    :func:`compute_singularity_map` behind an in-process cache and an on-disk npz cache.
-
-    Looks in memory (the last few maps), then in :func:`cache_directory`, then computes and
-    stores. A corrupt, foreign or unwritable cache is ignored (the map is recomputed); it never
-    raises for cache reasons.
-
-    :param use_disk_cache: False to use the in-process cache only.
-    :return: the map (shared, read-only arrays).
-    """
-    eps_d, resolution_deg, bin_width = float(eps_d), float(resolution_deg), float(bin_width)
-    _validate_settings(params, eps_d, bin_width)
-    key = singularity_map_key(params, eps_d, resolution_deg, bin_width)
-    with _memory_lock:
-        smap = _memory_cache.get(key)
-    if smap is None and use_disk_cache:
-        smap = _load(params, key, eps_d, resolution_deg, bin_width)
-    if smap is None:
-        smap = compute_singularity_map(params, eps_d, resolution_deg, bin_width)
-        if use_disk_cache:
-            _save(smap)
-    with _memory_lock:
-        _memory_cache[key] = smap
-        _memory_cache.move_to_end(key)
-        while len(_memory_cache) > _MEMORY_CACHE_SIZE:
-            _memory_cache.popitem(last=False)
-    return smap
 
 
 # ---------------------------------------------------------------- general fallback of Step 2
@@ -594,7 +478,7 @@ def occupancy_map(params: PlanarArmParams, eps_d: float = DEFAULT_EPS_D,
     :return: the occupancy map.
     """
     eps_d, cell = float(eps_d), float(cell)
-    _validate_settings(params, eps_d, cell)
+    validate_map_settings(params, eps_d, cell)
     axis = grid_axis(resolution_deg)
     n_cells = int(math.ceil(2.0 * sum(params.lengths) / cell)) + 2
     origin = -0.5 * n_cells * cell

@@ -109,9 +109,9 @@ def role_pinger(priority: int, seconds: float, busy_wait: float, out: str) -> No
     from rclpy.node import Node
     from robust_adaptive_control.nodes import conversions
     from robust_adaptive_control.nodes import scheduling
+    from robust_adaptive_control.nodes.loop_counts import LoopCounts
     from robust_adaptive_control.nodes.qos import COMMAND_QOS
     from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
-    from robust_adaptive_control.nodes.simulator_node import LoopCounts
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 

@@ -38,7 +38,7 @@ from robust_adaptive_control.dynamics import space_joint
 from robust_adaptive_control.dynamics.integrate import rk4_step
 from robust_adaptive_control.dynamics.plant import ArmPlant
 from robust_adaptive_control.dynamics.plant import JointPlant
-from robust_adaptive_control.nodes.simulator_node import DEFAULT_ARM_Q0
+from robust_adaptive_control.nodes.simulator_config import DEFAULT_ARM_Q0
 
 DT = 1e-3
 CONFIGURATIONS = [

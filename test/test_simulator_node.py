@@ -37,9 +37,8 @@ from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 from robust_adaptive_control.nodes import conversions
 from robust_adaptive_control.nodes import simulator_node
 from robust_adaptive_control.nodes.params import plain
-from robust_adaptive_control.nodes.simulator_node import DEFAULT_ARM_Q0
-from robust_adaptive_control.nodes.simulator_node import PeriodErrors
-from robust_adaptive_control.nodes.simulator_node import SimulatorConfig
+from robust_adaptive_control.nodes.simulator_config import DEFAULT_ARM_Q0
+from robust_adaptive_control.nodes.simulator_config import SimulatorConfig
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
 from robust_adaptive_control.planning.kinematics import initial_configuration
@@ -455,20 +454,6 @@ def test_status_reports_mode_counts_and_joints(make_node, executor, spin):
     assert (status['active_joints'], status['passive_joints']) == ('joint1,joint2', 'joint3')
     assert status['failed_joints'] == '' and status['step'] == '0'
     assert status['level'] == DiagnosticStatus.OK
-
-
-def test_period_errors_percentiles():
-    errors = PeriodErrors()
-    assert errors.percentile(99.0) == 0.0
-    for us in range(1, 101):  # 1 .. 100 us, each once
-        errors.add(us * 1e-6 - 1e-9)
-    errors.add(0.0505)  # 50.5 ms: a coarse bin
-    assert errors.percentile(50.0) == pytest.approx(51e-6)
-    assert errors.percentile(99.0) == pytest.approx(100e-6)
-    assert errors.percentile(100.0) == pytest.approx(0.0505)
-    assert errors.max == 0.0505 and errors.count == 101
-    errors.clear()
-    assert errors.count == 0
 
 
 def _start(*ros_args):

@@ -24,11 +24,11 @@ def node_tables() -> dict[str, Sequence[ParamSpec]]:
     from robust_adaptive_control.nodes import controller_node
     from robust_adaptive_control.nodes import recorder_node
     from robust_adaptive_control.nodes import replay_node
-    from robust_adaptive_control.nodes import simulator_node
+    from robust_adaptive_control.nodes import simulator_config
     from robust_adaptive_control.nodes import trajectory_node
 
     return {
-        'simulator': simulator_node.parameter_table(),
+        'simulator': simulator_config.parameter_table(),
         'controller': controller_node.TABLE,
         'trajectory': trajectory_node.TABLE,
         'recorder': recorder_node.TABLE,

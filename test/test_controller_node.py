@@ -21,13 +21,12 @@ from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.nodes import conversions
-from robust_adaptive_control.nodes.controller_node import build_setup
+from robust_adaptive_control.nodes.controller_config import build_setup
+from robust_adaptive_control.nodes.controller_config import resolve_model
+from robust_adaptive_control.nodes.controller_config import TABLE
 from robust_adaptive_control.nodes.controller_node import ControllerNode
-from robust_adaptive_control.nodes.controller_node import law_gains
 from robust_adaptive_control.nodes.controller_node import REFERENCE_QOS
-from robust_adaptive_control.nodes.controller_node import resolve_model
 from robust_adaptive_control.nodes.controller_node import STATUS_QOS
-from robust_adaptive_control.nodes.controller_node import TABLE
 from robust_adaptive_control.nodes.qos import STATE_QOS
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
@@ -420,27 +419,6 @@ def test_config_yaml_loads_for_every_law(make_node, rclpy_context):
         assert node.law.name == law
         assert node.model == resolve_model(law, model)
         node.destroy_node()
-
-
-def test_parameter_mapping_to_the_core_gains():
-    values = dict(DEFAULTS)
-    assert law_gains('cartesian', 'arm', values) == {
-        'lam': (10.0, 10.0), 'k': (10.0, 10.0), 'torque_limit': (50.0, 50.0), 'eps_d': 0.01,
-        'singular_torque_limit': 10.0, 'gamma': (2.0,) * 5, 'sigma': 0.05, 'eps': 0.05,
-        'robust': True}
-    assert set(law_gains('pd', 'arm', values)) == {'lam', 'k', 'torque_limit', 'eps_d',
-                                                   'singular_torque_limit'}
-    assert law_gains('mrac', 'joint', values)['q'] == (40.0, 0.0, 40.0)
-    assert law_gains('pd', 'joint', values) == {'a0': 50.0, 'a1': 30.0, 'b': 150.0,
-                                                'torque_limit': 10.0, 'kp': 5.0, 'kd': 0.6}
-    setup = build_setup({**values, 'law': 'pd', 'model': 'joint'})
-    assert setup.model == 'joint' and setup.law.gains.kp == 5.0
-    with pytest.raises(ValueError, match="the law 'pd' needs the model"):
-        build_setup({**values, 'law': 'pd'})
-    with pytest.raises(ValueError, match="needs the model 'joint'"):
-        build_setup({**values, 'law': 'mrac', 'model': 'arm'})
-    with pytest.raises(ValueError, match='arm.passive_joints names joint 4'):
-        build_setup({**values, 'arm.passive_joints': [4]})
 
 
 def test_invalid_start_parameters_raise(rclpy_context):

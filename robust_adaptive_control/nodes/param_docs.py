@@ -21,7 +21,7 @@ from robust_adaptive_control.nodes.params import ParamSpec
 
 def node_tables() -> dict[str, Sequence[ParamSpec]]:
     """Return node name -> parameter table, for every node of the package."""
-    from robust_adaptive_control.nodes import controller_node
+    from robust_adaptive_control.nodes import controller_config
     from robust_adaptive_control.nodes import recorder_node
     from robust_adaptive_control.nodes import replay_node
     from robust_adaptive_control.nodes import simulator_config
@@ -29,7 +29,7 @@ def node_tables() -> dict[str, Sequence[ParamSpec]]:
 
     return {
         'simulator': simulator_config.parameter_table(),
-        'controller': controller_node.TABLE,
+        'controller': controller_config.TABLE,
         'trajectory': trajectory_node.TABLE,
         'recorder': recorder_node.TABLE,
         'replay': replay_node.TABLE,

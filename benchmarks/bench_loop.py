@@ -58,7 +58,7 @@ PRIORITY = 20  # the demo's simulator priority; the ponger gets one less, as the
 
 
 def _fifo_permitted() -> bool:
-    from robust_adaptive_control.cli.demo import fifo_permitted
+    from robust_adaptive_control.cli.demo_options import fifo_permitted
     return fifo_permitted()
 
 

@@ -45,8 +45,16 @@ from robust_adaptive_control.analysis.bands import evaluate_bands
 from robust_adaptive_control.analysis.bands import failures
 from robust_adaptive_control.analysis.bands import supplementary_metrics
 from robust_adaptive_control.analysis.metrics import metrics
-from robust_adaptive_control.cli import demo
 from robust_adaptive_control.cli.analyze import analyze_log
+from robust_adaptive_control.cli.demo_options import fifo_permitted
+from robust_adaptive_control.cli.demo_options import parse_options
+from robust_adaptive_control.cli.demo_report import format_counts
+from robust_adaptive_control.cli.demo_report import published_and_recorded
+from robust_adaptive_control.cli.demo_report import unrecorded
+from robust_adaptive_control.cli.demo_runs import describe_exit
+from robust_adaptive_control.cli.demo_runs import format_parameter
+from robust_adaptive_control.cli.demo_runs import parse_summary
+from robust_adaptive_control.cli.demo_runs import ros_arguments
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import SCENARIOS
 from robust_adaptive_control.recording.bag_reader import message_counts
@@ -383,7 +391,7 @@ def test_realtime_run_on_a_loaded_machine_meets_the_bands(runs, cpu_load):
     assert counts['loop_steps'] >= 5000 and counts['loop_latency_p99_us'] > 0
     bands = record['bands']
     assert len(bands) == len(BANDS['arm_default'])
-    if demo.fifo_permitted():
+    if fifo_permitted():
         assert all(row['passed'] for row in bands), [r for r in bands if not r['passed']]
         assert record['realtime_priority'] == 20
     else:
@@ -482,13 +490,13 @@ def test_a_killed_recorder_leaves_a_recovered_bag(tmp_path):
 
 def test_default_options_are_the_main_job(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    options = demo.parse_options([])
+    options = parse_options([])
     assert options.scenario.name == 'arm_cartesian' and options.duration == 5.0
     assert (options.mode, options.composed, options.figures) == ('realtime', False, True)
     assert options.output.parent == Path('runs') and not options.output.exists()
     assert options.run_time == pytest.approx(5.5)
     assert options.domain_id == int(os.environ['ROS_DOMAIN_ID'])
-    mrac = demo.parse_options(['--scenario', 'joint_mrac', '--lockstep', '--composed'])
+    mrac = parse_options(['--scenario', 'joint_mrac', '--lockstep', '--composed'])
     assert (mrac.duration, mrac.mode, mrac.composed) == (150.0, 'lockstep', True)
     parameters = mrac.parameters()
     assert parameters['controller']['law'] == 'mrac'
@@ -501,24 +509,24 @@ def test_default_options_are_the_main_job(tmp_path, monkeypatch):
                                   ['--domain-id', '300'], ['--clock-period', '5']])
 def test_bad_options_are_refused(args, capsys):
     with pytest.raises(SystemExit) as exc:
-        demo.parse_options(args)
+        parse_options(args)
     assert exc.value.code == 2
     assert 'demo: error:' in capsys.readouterr().err
 
 
 def test_existing_output_folder_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        demo.parse_options(['--output', str(tmp_path)])
+        parse_options(['--output', str(tmp_path)])
     assert 'exists already' in capsys.readouterr().err
 
 
 def test_parameters_become_ros_arguments():
-    assert demo.format_parameter(True) == 'true'
-    assert demo.format_parameter(30.0) == '30.0'
-    assert demo.format_parameter(0.0003) == '0.0003'
-    assert demo.format_parameter([1.0, 2.5]) == '[1.0, 2.5]'
-    assert demo.format_parameter('sine') == 'sine'
-    args = demo.ros_arguments('controller', {'law': 'pd', 'state_timeout': 30.0})
+    assert format_parameter(True) == 'true'
+    assert format_parameter(30.0) == '30.0'
+    assert format_parameter(0.0003) == '0.0003'
+    assert format_parameter([1.0, 2.5]) == '[1.0, 2.5]'
+    assert format_parameter('sine') == 'sine'
+    args = ros_arguments('controller', {'law': 'pd', 'state_timeout': 30.0})
     assert args == ['--ros-args', '--params-file', str(config_file('controller')),
                     '-p', 'law:=pd', '-p', 'state_timeout:=30.0']
 
@@ -527,26 +535,26 @@ def test_summary_line_and_counts_table():
     text = ('[INFO] [1.2] [simulator]: started\n'
             '[INFO] [1.3] [simulator.summary]: final counts: steps=4 joint_states=6 /clock=1 '
             'end_effector=5 republished=1 commands_accepted=4 commands_rejected=0\n')
-    counts = demo.parse_summary(text)
+    counts = parse_summary(text)
     assert counts == {'steps': 4, 'joint_states': 6, '/clock': 1, 'end_effector': 5,
                       'republished': 1, 'commands_accepted': 4, 'commands_rejected': 0}
-    assert demo.parse_summary('no summary here') == {}
+    assert parse_summary('no summary here') == {}
     recorded = {'/joint_states': 6, '/clock': 1, '/end_effector': 4, '/effort_commands': 5,
                 '/controller/state': 5, '/diagnostics': 2}
-    table = demo.published_and_recorded(counts, recorded)
+    table = published_and_recorded(counts, recorded)
     assert list(table) == ['/joint_states', '/clock', '/end_effector', '/effort_commands',
                            '/controller/state', '/diagnostics']
     assert table['/end_effector'] == {'published': 5, 'recorded': 4}
     assert table['/diagnostics'] == {'published': None, 'recorded': 2}
-    assert demo.unrecorded(table) == 1
-    assert demo.unrecorded(demo.published_and_recorded({}, recorded)) is None
-    assert '4 accepted' in demo.format_counts(table)
+    assert unrecorded(table) == 1
+    assert unrecorded(published_and_recorded({}, recorded)) is None
+    assert '4 accepted' in format_counts(table)
 
 
 def test_exit_descriptions():
-    assert demo.describe_exit(0) == 'exit status 0'
-    assert demo.describe_exit(1) == 'exit status 1'
-    assert demo.describe_exit(-signal.SIGKILL) == 'killed by SIGKILL'
+    assert describe_exit(0) == 'exit status 0'
+    assert describe_exit(1) == 'exit status 1'
+    assert describe_exit(-signal.SIGKILL) == 'killed by SIGKILL'
 
 
 # ---- actuator failures -------------------------------------------------------------

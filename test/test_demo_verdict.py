@@ -12,7 +12,25 @@ import sys
 import pytest
 from robust_adaptive_control.analysis.bands import Band
 from robust_adaptive_control.analysis.bands import BandResult
-from robust_adaptive_control.cli import demo
+from robust_adaptive_control.cli.demo_options import MAX_LATENCY_P99_MS
+from robust_adaptive_control.cli.demo_options import MAX_MISSED_PCT
+from robust_adaptive_control.cli.demo_options import MAX_OVERRUNS_PCT
+from robust_adaptive_control.cli.demo_options import parse_options
+from robust_adaptive_control.cli.demo_options import Thresholds
+from robust_adaptive_control.cli.demo_report import describe_setup
+from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
+from robust_adaptive_control.cli.demo_report import EXIT_FAILED
+from robust_adaptive_control.cli.demo_report import EXIT_INTERRUPTED
+from robust_adaptive_control.cli.demo_report import EXIT_OK
+from robust_adaptive_control.cli.demo_report import exit_status
+from robust_adaptive_control.cli.demo_report import run_verdict
+from robust_adaptive_control.cli.demo_report import setup_description
+from robust_adaptive_control.cli.demo_runs import parse_summary
+from robust_adaptive_control.cli.demo_runs import RunResult
+from robust_adaptive_control.cli.demo_verdict import describe_failed_band
+from robust_adaptive_control.cli.demo_verdict import format_number
+from robust_adaptive_control.cli.demo_verdict import health_checks
+from robust_adaptive_control.cli.demo_verdict import judge
 from robust_adaptive_control.launch_common import LOW_PRIORITY_NICE
 from robust_adaptive_control.launch_common import niceness
 from robust_adaptive_control.launch_common import node_parameters
@@ -47,17 +65,17 @@ def passing_bands(n=17):
 
 
 def test_summary_keeps_integers_and_skips_the_rest():
-    counts = demo.parse_summary(GOOD_SUMMARY)
+    counts = parse_summary(GOOD_SUMMARY)
     assert counts['loop_steps'] == 5750 and counts['loop_latency_p99_us'] == 410
     assert counts['brake_steps'] == 0 and counts['/clock'] == 576
-    odd = demo.parse_summary('final counts: steps=10 scheduler=normal loop_latency_p99_us=nan '
+    odd = parse_summary('final counts: steps=10 scheduler=normal loop_latency_p99_us=nan '
                              'broken overruns=-1')
     assert odd == {'steps': 10, 'overruns': -1}
 
 
 def test_a_good_realtime_run_passes_with_every_figure_in_the_line():
-    counts = demo.parse_summary(GOOD_SUMMARY)
-    verdict = demo.judge('arm_cartesian', 'realtime', passing_bands(), counts)
+    counts = parse_summary(GOOD_SUMMARY)
+    verdict = judge('arm_cartesian', 'realtime', passing_bands(), counts)
     assert verdict.ok
     assert verdict.line == ('demo: PASS  arm_cartesian realtime: 17/17 bands; missed 1 = '
                             '0.0174 % (<= 0.5 %), latency p99 0.41 ms (<= 2 ms), overruns 0 '
@@ -74,16 +92,16 @@ def test_failed_bands_are_named_with_value_and_bound_the_rest_counted():
         band('k2_final', 'in', (2.0, 3.0), 3.5),
         band('error_max', '<', 0.01, None),
     ]
-    counts = demo.parse_summary(GOOD_SUMMARY)
-    verdict = demo.judge('arm_cartesian', 'realtime', bands, counts)
+    counts = parse_summary(GOOD_SUMMARY)
+    verdict = judge('arm_cartesian', 'realtime', bands, counts)
     assert not verdict.ok
     assert verdict.line.startswith(
         'demo: FAIL  arm_cartesian realtime: 5 of 13 bands failed (error_rms_after_2s 0.012 >= '
         '0.002, torque_peak 61.25 > 50, theta_hat_min -0.5 < 0, and 2 more); ')
     # Health fine: all three figures are still shown, with their bounds.
     assert verdict.line.endswith('latency p99 0.41 ms (<= 2 ms), overruns 0 (<= 0.5 %)')
-    assert demo.describe_failed_band(bands[-2]) == 'k2_final 3.5 not in [2, 3]'
-    assert demo.describe_failed_band(bands[-1]) == 'error_max not measured (needs < 0.01)'
+    assert describe_failed_band(bands[-2]) == 'k2_final 3.5 not in [2, 3]'
+    assert describe_failed_band(bands[-1]) == 'error_max not measured (needs < 0.01)'
     assert len(verdict.failed_bands) == 5
 
 
@@ -91,8 +109,8 @@ def test_every_failed_health_check_is_named():
     text = GOOD_SUMMARY.replace('loop_missed=1', 'loop_missed=100').replace(
         'loop_latency_p99_us=410', 'loop_latency_p99_us=11000').replace('overruns=0',
                                                                         'overruns=35')
-    verdict = demo.judge('arm_cartesian', 'realtime', passing_bands(),
-                         demo.parse_summary(text))
+    verdict = judge('arm_cartesian', 'realtime', passing_bands(),
+                         parse_summary(text))
     assert not verdict.ok
     assert verdict.line == ('demo: FAIL  arm_cartesian realtime: 17/17 bands; missed 100 = '
                             '1.74 % > 0.5 %, latency p99 11 ms > 2 ms, overruns 35 = 0.609 % '
@@ -102,25 +120,25 @@ def test_every_failed_health_check_is_named():
 
 def test_only_the_failed_health_checks_are_named_when_some_pass():
     text = GOOD_SUMMARY.replace('loop_latency_p99_us=410', 'loop_latency_p99_us=2001')
-    verdict = demo.judge('arm_pd', 'realtime', passing_bands(1), demo.parse_summary(text))
+    verdict = judge('arm_pd', 'realtime', passing_bands(1), parse_summary(text))
     assert verdict.line == 'demo: FAIL  arm_pd realtime: 1/1 bands; latency p99 2 ms > 2 ms'
 
 
 def test_the_bound_itself_passes():
     text = GOOD_SUMMARY.replace('loop_latency_p99_us=410', 'loop_latency_p99_us=2000')
-    assert demo.judge('arm_pd', 'realtime', [], demo.parse_summary(text)).ok
+    assert judge('arm_pd', 'realtime', [], parse_summary(text)).ok
 
 
 def test_an_older_simulator_is_not_measured_and_fails_in_realtime():
-    counts = demo.parse_summary(OLD_SUMMARY)
-    verdict = demo.judge('arm_cartesian', 'realtime', passing_bands(), counts)
+    counts = parse_summary(OLD_SUMMARY)
+    verdict = judge('arm_cartesian', 'realtime', passing_bands(), counts)
     assert not verdict.ok
     assert verdict.line == ('demo: FAIL  arm_cartesian realtime: 17/17 bands; missed not '
                             'measured, latency p99 not measured')
     missed, latency, overruns = verdict.health
     assert (missed.measured, latency.measured, overruns.passed) == (False, False, True)
     # No summary at all (the simulator died before writing it): nothing measured, no crash.
-    empty = demo.judge('arm_cartesian', 'realtime', [], {})
+    empty = judge('arm_cartesian', 'realtime', [], {})
     assert empty.line == ('demo: FAIL  arm_cartesian realtime: no bands for this duration; '
                           'missed not measured, latency p99 not measured, overruns not '
                           'measured')
@@ -129,34 +147,34 @@ def test_an_older_simulator_is_not_measured_and_fails_in_realtime():
 def test_missed_steps_from_the_on_time_count_when_loop_missed_is_absent():
     counts = {'steps': 1000, 'overruns': 0, 'loop_steps': 1000, 'loop_on_time': 990,
               'loop_latency_p99_us': 500}
-    missed = demo.health_checks(counts, demo.Thresholds())[0]
+    missed = health_checks(counts, Thresholds())[0]
     assert (missed.count, missed.value, missed.passed) == (10, 1.0, False)
-    zero = demo.health_checks({**counts, 'loop_steps': 0, 'loop_on_time': 0},
-                              demo.Thresholds())[0]
+    zero = health_checks({**counts, 'loop_steps': 0, 'loop_on_time': 0},
+                              Thresholds())[0]
     assert not zero.measured
 
 
 def test_lockstep_is_judged_on_its_bands_only():
-    verdict = demo.judge('joint_mrac', 'lockstep', [], {})
+    verdict = judge('joint_mrac', 'lockstep', [], {})
     assert verdict.ok and verdict.health == ()
     assert verdict.line == ('demo: PASS  joint_mrac lockstep: no bands for this duration; no '
                             'realtime health checks in lockstep')
-    failed = demo.judge('arm_pd', 'lockstep', [band('ratio', '>=', 3.0, 2.0)], {})
+    failed = judge('arm_pd', 'lockstep', [band('ratio', '>=', 3.0, 2.0)], {})
     assert failed.line == ('demo: FAIL  arm_pd lockstep: 1 of 1 bands failed (ratio 2 < 3); no '
                            'realtime health checks in lockstep')
 
 
 def test_a_shortened_realtime_run_gets_a_health_verdict():
-    verdict = demo.judge('arm_cartesian', 'realtime', [], demo.parse_summary(GOOD_SUMMARY))
+    verdict = judge('arm_cartesian', 'realtime', [], parse_summary(GOOD_SUMMARY))
     assert verdict.ok
     assert verdict.line.startswith('demo: PASS  arm_cartesian realtime: no bands for this '
                                    'duration; missed 1 = ')
 
 
 def test_thresholds_are_applied_and_recorded():
-    counts = demo.parse_summary(GOOD_SUMMARY)
-    strict = demo.Thresholds(missed_pct=0.01, latency_p99_ms=0.4, overruns_pct=0.0)
-    verdict = demo.judge('arm_cartesian', 'realtime', passing_bands(), counts, strict)
+    counts = parse_summary(GOOD_SUMMARY)
+    strict = Thresholds(missed_pct=0.01, latency_p99_ms=0.4, overruns_pct=0.0)
+    verdict = judge('arm_cartesian', 'realtime', passing_bands(), counts, strict)
     assert verdict.line.endswith('17/17 bands; missed 1 = 0.0174 % > 0.01 %, latency p99 '
                                  '0.41 ms > 0.4 ms')
     record = verdict.to_dict()
@@ -170,43 +188,43 @@ def test_thresholds_are_applied_and_recorded():
 
 
 def test_exit_status_of_completed_failed_and_interrupted_runs():
-    ended = demo.RunResult(ended=True)
-    good = demo.judge('arm_cartesian', 'lockstep', passing_bands(), {})
-    bad = demo.judge('arm_cartesian', 'realtime', passing_bands(), {})
-    assert demo.exit_status(ended, good) == demo.EXIT_OK == 0
-    assert demo.exit_status(ended, bad) == demo.EXIT_BAD_RUN == 3
-    assert demo.exit_status(ended) == 0
-    dead = demo.RunResult(ended=False, failure='the controller node died (killed by SIGKILL); '
+    ended = RunResult(ended=True)
+    good = judge('arm_cartesian', 'lockstep', passing_bands(), {})
+    bad = judge('arm_cartesian', 'realtime', passing_bands(), {})
+    assert exit_status(ended, good) == EXIT_OK == 0
+    assert exit_status(ended, bad) == EXIT_BAD_RUN == 3
+    assert exit_status(ended) == 0
+    dead = RunResult(ended=False, failure='the controller node died (killed by SIGKILL); '
                                                'the end of x.log:\n    last line')
-    assert demo.exit_status(dead, bad) == demo.EXIT_FAILED == 1
-    stopped = demo.RunResult(interrupted=True)
-    assert demo.exit_status(stopped, bad) == demo.EXIT_INTERRUPTED == 130
+    assert exit_status(dead, bad) == EXIT_FAILED == 1
+    stopped = RunResult(interrupted=True)
+    assert exit_status(stopped, bad) == EXIT_INTERRUPTED == 130
 
 
 def test_runs_that_did_not_complete_are_not_judged(tmp_path):
-    options = demo.parse_options(['--output', str(tmp_path / 'run'), '--realtime-priority',
+    options = parse_options(['--output', str(tmp_path / 'run'), '--realtime-priority',
                                   '0'])
-    dead = demo.RunResult(failure='the controller node died (killed by SIGKILL); the end of '
+    dead = RunResult(failure='the controller node died (killed by SIGKILL); the end of '
                                   'x.log:\n    last line', counts={})
-    verdict = demo.run_verdict(options, dead, passing_bands())
+    verdict = run_verdict(options, dead, passing_bands())
     assert verdict.line == ('demo: FAIL  arm_cartesian realtime: the controller node died '
                             '(killed by SIGKILL); not judged')
     assert verdict.to_dict()['reason'] == 'the controller node died (killed by SIGKILL)'
-    stopped = demo.run_verdict(options, demo.RunResult(interrupted=True), [])
+    stopped = run_verdict(options, RunResult(interrupted=True), [])
     assert stopped.line == ('demo: INTERRUPTED  arm_cartesian realtime: interrupted before the '
                             'reference ended; not judged')
-    ended = demo.RunResult(ended=True, counts=demo.parse_summary(GOOD_SUMMARY))
-    assert demo.run_verdict(options, ended, passing_bands()).ok
+    ended = RunResult(ended=True, counts=parse_summary(GOOD_SUMMARY))
+    assert run_verdict(options, ended, passing_bands()).ok
 
 
 def test_threshold_options(tmp_path):
-    options = demo.parse_options(['--output', str(tmp_path / 'a'), '--max-missed', '1',
+    options = parse_options(['--output', str(tmp_path / 'a'), '--max-missed', '1',
                                   '--max-latency-p99', '5.5', '--max-overruns', '0'])
-    assert options.thresholds == demo.Thresholds(1.0, 5.5, 0.0)
-    default = demo.parse_options(['--output', str(tmp_path / 'b')])
-    assert default.thresholds == demo.Thresholds(demo.MAX_MISSED_PCT, demo.MAX_LATENCY_P99_MS,
-                                                 demo.MAX_OVERRUNS_PCT)
-    assert (demo.MAX_MISSED_PCT, demo.MAX_LATENCY_P99_MS, demo.MAX_OVERRUNS_PCT) == (0.5, 2.0,
+    assert options.thresholds == Thresholds(1.0, 5.5, 0.0)
+    default = parse_options(['--output', str(tmp_path / 'b')])
+    assert default.thresholds == Thresholds(MAX_MISSED_PCT, MAX_LATENCY_P99_MS,
+                                                 MAX_OVERRUNS_PCT)
+    assert (MAX_MISSED_PCT, MAX_LATENCY_P99_MS, MAX_OVERRUNS_PCT) == (0.5, 2.0,
                                                                                     0.5)
 
 
@@ -215,7 +233,7 @@ def test_threshold_options(tmp_path):
                                   ['--max-missed', 'x']])
 def test_bad_thresholds_are_refused(args, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
-        demo.parse_options(['--output', str(tmp_path / 'run'), *args])
+        parse_options(['--output', str(tmp_path / 'run'), *args])
     assert exc.value.code == 2
     assert 'demo: error:' in capsys.readouterr().err
 
@@ -243,11 +261,11 @@ def test_the_controller_runs_one_below_the_simulator_in_realtime():
 
 
 def test_the_demo_options_give_the_controller_its_priority(tmp_path):
-    options = demo.parse_options(['--output', str(tmp_path / 'a'), '--realtime-priority', '20'])
+    options = parse_options(['--output', str(tmp_path / 'a'), '--realtime-priority', '20'])
     assert options.parameters()['controller']['realtime_priority'] == 19
     # Composed: one process; a FIFO controller would put all of it (the analysis too) under
     # SCHED_FIFO.
-    composed = demo.parse_options(['--output', str(tmp_path / 'b'), '--realtime-priority', '20',
+    composed = parse_options(['--output', str(tmp_path / 'b'), '--realtime-priority', '20',
                                    '--composed'])
     assert composed.parameters()['controller']['realtime_priority'] == 0
     assert composed.parameters()['simulator']['realtime_priority'] == 20
@@ -269,7 +287,7 @@ def test_lowering_the_demo_lowers_every_thread_of_it():
     # In a child interpreter: niceness cannot be lowered back without privileges.
     script = (
         'import os, threading\n'
-        'from robust_adaptive_control.cli.demo import lower_own_priority\n'
+        'from robust_adaptive_control.cli.demo_runs import lower_own_priority\n'
         'ready, done = threading.Event(), threading.Event()\n'
         'seen = {}\n'
         'def worker():\n'
@@ -287,13 +305,13 @@ def test_lowering_the_demo_lowers_every_thread_of_it():
 
 
 def test_the_set_up_lines_show_priorities_nice_and_the_loop(tmp_path):
-    options = demo.parse_options(['--output', str(tmp_path / 'a'), '--realtime-priority', '20'])
+    options = parse_options(['--output', str(tmp_path / 'a'), '--realtime-priority', '20'])
     nice = {'recorder': 10, 'trajectory': 10, 'controller': 0, 'simulator': 0, 'demo': 10}
-    setup = demo.setup_description(options, nice)
+    setup = setup_description(options, nice)
     assert setup['nice'] == nice
     assert (setup['realtime_priority'], setup['controller_realtime_priority']) == (20, 19)
     assert setup['controller_cpu_affinity'] == ''
-    text = demo.describe_setup(setup, demo.parse_summary(GOOD_SUMMARY))
+    text = describe_setup(setup, parse_summary(GOOD_SUMMARY))
     lines = text.splitlines()
     assert lines[2].startswith('simulator SCHED_FIFO 20, busy wait 0 ms; overruns 0')
     assert lines[3] == ('loop      5750 steps: 5749 on time, 1 late, 1 missed; latency p50 / '
@@ -302,13 +320,13 @@ def test_the_set_up_lines_show_priorities_nice_and_the_loop(tmp_path):
     assert lines[5] == ('nice      recorder 10, trajectory 10, controller 0, simulator 0, '
                         'demo 10')
     # An older simulator: no loop line; lockstep: no priorities, the nice line still.
-    assert 'loop ' not in demo.describe_setup(setup, demo.parse_summary(OLD_SUMMARY))
-    lockstep = demo.parse_options(['--output', str(tmp_path / 'b'), '--lockstep'])
-    lines = demo.describe_setup(demo.setup_description(lockstep, dict.fromkeys(nice, 0)),
+    assert 'loop ' not in describe_setup(setup, parse_summary(OLD_SUMMARY))
+    lockstep = parse_options(['--output', str(tmp_path / 'b'), '--lockstep'])
+    lines = describe_setup(setup_description(lockstep, dict.fromkeys(nice, 0)),
                                 {}).splitlines()
     assert len(lines) == 3 and lines[2].startswith('nice      recorder 0,')
 
 
 def test_numbers_in_the_line():
-    assert demo._number(0.0174) == '0.0174' and demo._number(11.0) == '11'
-    assert demo._number(0.0) == '0' and demo._number(2e-5) == '2.0e-05'
+    assert format_number(0.0174) == '0.0174' and format_number(11.0) == '11'
+    assert format_number(0.0) == '0' and format_number(2e-5) == '2.0e-05'

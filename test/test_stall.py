@@ -29,8 +29,24 @@ from robust_adaptive_control.analysis.stall import back_under_time
 from robust_adaptive_control.analysis.stall import longest_gap
 from robust_adaptive_control.analysis.stall import MIN_STALL_STEPS
 from robust_adaptive_control.analysis.stall import stall_metrics
-from robust_adaptive_control.cli import demo
 from robust_adaptive_control.cli.analyze import analyze_log
+from robust_adaptive_control.cli.demo_options import DemoOptions
+from robust_adaptive_control.cli.demo_options import parse_options
+from robust_adaptive_control.cli.demo_options import StallPlan
+from robust_adaptive_control.cli.demo_report import band_results
+from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
+from robust_adaptive_control.cli.demo_report import EXIT_OK
+from robust_adaptive_control.cli.demo_report import exit_status
+from robust_adaptive_control.cli.demo_report import format_stall
+from robust_adaptive_control.cli.demo_report import run_verdict
+from robust_adaptive_control.cli.demo_runs import ControllerStall
+from robust_adaptive_control.cli.demo_runs import NodeProcess
+from robust_adaptive_control.cli.demo_runs import parse_summary
+from robust_adaptive_control.cli.demo_runs import ProcessRun
+from robust_adaptive_control.cli.demo_runs import Progress
+from robust_adaptive_control.cli.demo_runs import RunResult
+from robust_adaptive_control.cli.demo_runs import StopFlag
+from robust_adaptive_control.cli.demo_verdict import judge_stall
 from robust_adaptive_control.launch_common import config_file
 from support import processes
 from support.realtime import realtime_slot
@@ -204,15 +220,15 @@ def test_back_under_time():
 # ---------------------------------------------------------------- the demo's option
 
 
-def parse(tmp_path: Path, *args: str) -> demo.DemoOptions:
-    return demo.parse_options(['--output', str(tmp_path / 'run'), '--realtime-priority', '0',
+def parse(tmp_path: Path, *args: str) -> DemoOptions:
+    return parse_options(['--output', str(tmp_path / 'run'), '--realtime-priority', '0',
                                *args])
 
 
 def test_stall_option_is_parsed(tmp_path):
     options = parse(tmp_path, '--stall-controller', '1.5:2.0', '--duration', '6')
-    assert options.stall == demo.StallPlan(1.5, 2.0)
-    assert parse(tmp_path, '--stall-controller', '0:0.5').stall == demo.StallPlan(0.0, 0.5)
+    assert options.stall == StallPlan(1.5, 2.0)
+    assert parse(tmp_path, '--stall-controller', '0:0.5').stall == StallPlan(0.0, 0.5)
     assert parse(tmp_path).stall is None
 
 
@@ -242,7 +258,7 @@ class FakeClock:
 
 def test_the_stall_stops_at_the_simulation_time_and_resumes_after_the_wall_time():
     sent, clock = [], FakeClock()
-    injection = demo.ControllerStall(demo.StallPlan(1.5, 2.0), sent.append, clock)
+    injection = ControllerStall(StallPlan(1.5, 2.0), sent.append, clock)
     injection.update(None)  # no /clock yet
     injection.update(1.49)
     assert sent == [] and injection.wait_time() is None
@@ -265,13 +281,13 @@ def test_the_stall_stops_at_the_simulation_time_and_resumes_after_the_wall_time(
 
 def test_a_run_that_ends_early_still_resumes_the_controller():
     sent, clock = [], FakeClock()
-    injection = demo.ControllerStall(demo.StallPlan(0.0, 10.0), sent.append, clock)
+    injection = ControllerStall(StallPlan(0.0, 10.0), sent.append, clock)
     injection.update(0.0)
     clock.now += 0.25
     assert injection.resume(0.26, early=True)
     assert sent == [signal.SIGSTOP, signal.SIGCONT]
     assert injection.resumed_early and injection.stopped_for == pytest.approx(0.25)
-    never = demo.ControllerStall(demo.StallPlan(3.0, 1.0), sent.append, clock)
+    never = ControllerStall(StallPlan(3.0, 1.0), sent.append, clock)
     assert not never.resume(2.0, early=True) and never.to_dict()['stopped_at_sim'] is None
 
 
@@ -282,11 +298,11 @@ def _state(pid: int) -> str:
 
 def test_a_stopped_controller_is_not_a_dead_one_and_gets_sigcont_at_the_end(tmp_path):
     options = parse(tmp_path, '--stall-controller', '0.5:60')
-    run = demo.ProcessRun(options, demo.StopFlag(), demo.Progress(1.0, sys.stderr))
+    run = ProcessRun(options, StopFlag(), Progress(1.0, sys.stderr))
     run.monitor = SimpleNamespace(sim_time=None, started=True)
     proc = subprocess.Popen(['sleep', '60'])
     try:
-        node = object.__new__(demo.NodeProcess)
+        node = object.__new__(NodeProcess)
         node.name, node.log, node.popen = 'controller', tmp_path / 'controller.log', proc
         run.procs['controller'] = node
         run.monitor.sim_time = 0.6
@@ -316,12 +332,12 @@ GOOD = {'stall_start': 1.5, 'resume': 3.6, 'stall_steps': 2100, 'error_at_resume
 # A stall run's loop health is broken by design: 2100 of 6500 steps unanswered.
 STALL_SUMMARY = ('final counts: steps=6500 overruns=40 loop_steps=6500 loop_on_time=4300 '
                  'loop_late=2200 loop_missed=2100 loop_latency_p99_us=5200 brake_steps=2080')
-PLAN = demo.StallPlan(1.5, 2.0)
+PLAN = StallPlan(1.5, 2.0)
 
 
 def test_a_recovered_stall_passes_whatever_its_loop_health():
-    counts = demo.parse_summary(STALL_SUMMARY)
-    verdict = demo.judge_stall('arm_cartesian', 'realtime', GOOD, PLAN, counts)
+    counts = parse_summary(STALL_SUMMARY)
+    verdict = judge_stall('arm_cartesian', 'realtime', GOOD, PLAN, counts)
     assert verdict.ok
     assert verdict.line == (
         'demo: PASS  arm_cartesian realtime: stall at 1.5 s for 2 s; peak torque after the '
@@ -332,7 +348,7 @@ def test_a_recovered_stall_passes_whatever_its_loop_health():
     assert [c['name'] for c in record['stall_aims']] == ['peak_torque_after',
                                                          'peak_rate_after', 'back_under']
     assert record['failed_stall_aims'] == [] and record['health'] == []
-    assert demo.exit_status(demo.RunResult(ended=True), verdict) == demo.EXIT_OK
+    assert exit_status(RunResult(ended=True), verdict) == EXIT_OK
 
 
 @pytest.mark.parametrize(('key', 'value', 'text'), [
@@ -343,28 +359,28 @@ def test_a_recovered_stall_passes_whatever_its_loop_health():
 ])
 def test_each_missed_aim_fails_the_stall_run(key, value, text):
     figures = {**GOOD, key: value}
-    verdict = demo.judge_stall('arm_cartesian', 'realtime', figures, PLAN, {})
+    verdict = judge_stall('arm_cartesian', 'realtime', figures, PLAN, {})
     assert not verdict.ok
     assert verdict.line.startswith(f'demo: FAIL  arm_cartesian realtime: stall at 1.5 s for '
                                    f'2 s; {text}; health not judged: missed not measured')
     assert [c['name'] for c in verdict.to_dict()['failed_stall_aims']] == [key]
-    assert demo.exit_status(demo.RunResult(ended=True), verdict) == demo.EXIT_BAD_RUN
+    assert exit_status(RunResult(ended=True), verdict) == EXIT_BAD_RUN
 
 
 def test_a_stall_run_without_a_stall_in_its_bag_fails(tmp_path):
     options = parse(tmp_path, '--stall-controller', '1.5:2', '--duration', '6')
-    result = demo.RunResult(ended=True)
+    result = RunResult(ended=True)
     none = {**dict.fromkeys(stall.KEYS), 'found': False, 'controller_stalls': 0,
             'brake_steps': 0}
-    verdict = demo.run_verdict(options, result, [], none)
+    verdict = run_verdict(options, result, [], none)
     assert not verdict.ok and 'no controller stall in the bag' in verdict.line
     assert all(not c['measured'] for c in verdict.to_dict()['stall_aims'])
-    assert demo.run_verdict(options, result, [], GOOD).ok
+    assert run_verdict(options, result, [], GOOD).ok
     # An incomplete stall run is not judged, as any other.
-    dead = demo.RunResult(failure='the simulator node died (exit status 1); the end of x')
-    assert demo.run_verdict(options, dead, [], GOOD).line.endswith('not judged')
+    dead = RunResult(failure='the simulator node died (exit status 1); the end of x')
+    assert run_verdict(options, dead, [], GOOD).line.endswith('not judged')
     # The report's stall section names each figure and the aims beside theirs.
-    section = demo.format_stall(GOOD, demo.run_verdict(options, result, [], GOOD))
+    section = format_stall(GOOD, run_verdict(options, result, [], GOOD))
     assert 'peak_torque_after' in section and 'aim <= 15 N m: met' in section
     assert 'controller stalls 1' in section and 'brake steps 2080' in section
 
@@ -372,7 +388,7 @@ def test_a_stall_run_without_a_stall_in_its_bag_fails(tmp_path):
 def test_a_stall_run_has_no_bands_even_at_the_scenario_length(tmp_path):
     options = parse(tmp_path, '--stall-controller', '1.5:2')
     assert options.duration == options.scenario.duration
-    assert demo.band_results(options, None, {}) == []
+    assert band_results(options, None, {}) == []
 
 
 # ---------------------------------------------------------------- one demo run over DDS
@@ -446,7 +462,7 @@ def test_stall_run_completes_and_is_judged_on_its_aims(stall_run):
 def test_stall_run_stalls_once_brakes_and_recovers(stall_run):
     record = stall_run.record
     text = (stall_run.output / 'logs' / 'controller.log').read_text(errors='replace')
-    controller = demo.parse_summary(text)
+    controller = parse_summary(text)
     # One resume for the injected 2 s stop. A loaded machine may add short natural gaps of at
     # least late.stall_gap (50 ms): each is a resume of its own, logged and counted, and none
     # comes near the injected one.

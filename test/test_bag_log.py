@@ -10,23 +10,20 @@ later, the controller state 10 us after the command).
 from collections.abc import Collection
 import math
 
-from geometry_msgs.msg import PointStamped
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 from rclpy.serialization import serialize_message
 from robust_adaptive_control.analysis import bag_log
+from robust_adaptive_control.analysis import bag_metrics
 from robust_adaptive_control.analysis import metrics
 from robust_adaptive_control.analysis.failure_events import SECTION_KEYS
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.nodes.conversions import float64_array_message
-from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
-from robust_adaptive_control.planning.reference_stream import sample_window
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.scenarios import run_scenario
 from robust_adaptive_control.units import NS_PER_S
-from sensor_msgs.msg import JointState
 from support.run_bags import failure_topics
 from support.run_bags import jitter_latency
 from support.run_bags import MS
@@ -90,7 +87,7 @@ def test_arm_bag_gives_the_metrics_of_the_headless_run(arm_log, arm_run):
     assert_allclose(log.command, arm_run.command, rtol=0, atol=0)
     # The simulator's effort at k is the torque applied over step k - 1.
     assert_allclose(log.effort[1:], arm_run.applied[:-1], rtol=0, atol=0)
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     # det and mismatch are recomputed from q (closed form here, the law's own arithmetic
     # in the run): equal to round-off; everything else is the same arrays, so exactly equal.
     _assert_same_metrics(got, metrics.metrics(arm_run),
@@ -99,7 +96,7 @@ def test_arm_bag_gives_the_metrics_of_the_headless_run(arm_log, arm_run):
 
 
 def test_arm_bag_loop_statistics(arm_log):
-    got = bag_log.bag_metrics(arm_log)
+    got = bag_metrics.bag_metrics(arm_log)
     # Answer = controller state, 10 us after the command; the command follows its state by
     # jitter_latency(k) - the +1 ns offset of the state cancels.
     latencies = np.array([jitter_latency(k) + 10_000 for k in range(5000)]) / NS_PER_S
@@ -117,7 +114,7 @@ def test_arm_bag_loop_statistics(arm_log):
 def test_mrac_bag_gives_the_metrics_of_the_headless_run(mrac_bag, mrac_run):
     log = bag_log.read_bag_log(mrac_bag)
     assert log.model == 'joint' and log.passive == () and log.active == (0,)
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     _assert_same_metrics(got, metrics.metrics(mrac_run))
     # The two default windows each add the other statistic.
     e = np.abs(mrac_run.signals['e'])
@@ -134,7 +131,7 @@ def test_without_controller_state_the_error_comes_from_the_reference(short_arm_r
     # Hermite interpolation is exact to round-off for the quintic-timed circle.
     expected = np.column_stack([run.signals['e_x'], run.signals['e_y']])
     assert_allclose(log.error(), expected, rtol=0, atol=1e-12)
-    got = bag_log.bag_metrics(log, after=(0.25,))
+    got = bag_metrics.bag_metrics(log, after=(0.25,))
     assert got['error_rms_after_0.25s'] == pytest.approx(
         metrics.rms_after(run.t, np.linalg.norm(expected, axis=1), 0.25), rel=1e-9)
     assert got['torque_peak'] == metrics.metrics(run)['torque_peak']
@@ -151,7 +148,7 @@ def test_joint_without_controller_state_runs_the_reference_model(tmp_path):
     # thm from the theory 2.1 model driven by the recorded r(t): the law's own model output.
     assert_allclose(log.signals['thm'], run.signals['thm'], rtol=0, atol=1e-9)
     assert_allclose(log.signals['e'], run.signals['e'], rtol=0, atol=1e-9)
-    assert bag_log.bag_metrics(log)['gains_final'] is None
+    assert bag_metrics.bag_metrics(log)['gains_final'] is None
 
 
 def test_lost_and_republished_messages(short_arm_run, tmp_path):
@@ -159,7 +156,7 @@ def test_lost_and_republished_messages(short_arm_run, tmp_path):
     bag = write_run_bag(tmp_path / 'lossy', run, drop_states=(100,), drop_commands=(200,),
                         drop_controller_states=(300,), republish=(400, 401))
     log = bag_log.read_bag_log(bag)
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     # One state gap, one command and one controller state missing on one side only.
     assert got['dropped_messages'] == 3
     assert got['missed_steps'] == 0
@@ -175,7 +172,7 @@ def test_lost_and_republished_messages(short_arm_run, tmp_path):
     # Both answers of step 250 lost: a missed step.
     bag = write_run_bag(tmp_path / 'missed', run, drop_commands=(250,),
                         drop_controller_states=(250,))
-    assert bag_log.bag_metrics(bag_log.read_bag_log(bag))['missed_steps'] == 1
+    assert bag_metrics.bag_metrics(bag_log.read_bag_log(bag))['missed_steps'] == 1
 
 
 def test_namespaced_topics_are_found_or_chosen(tmp_path):
@@ -199,7 +196,7 @@ def test_fully_actuated_arm_has_no_passive_joint(tmp_path):
     run = run_scenario('arm_fully_actuated', duration=0.3)
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'full', run))
     assert log.passive == () and log.active == (0, 1, 2)
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     assert got['passive_angle_range'] is None and len(got['torque_peak']) == 3
     assert got['torque_peak'] == metrics.metrics(run)['torque_peak']
 
@@ -217,7 +214,7 @@ def test_model_and_arm_data_must_fit_the_bag(short_arm_run, tmp_path):
         bag_log.read_bag_log(arm_bag, nominal_pattern='nope')
     log = bag_log.read_bag_log(arm_bag, nominal_pattern='exact')
     # Nominal = real: the decoupling matrices agree, so the mismatch vanishes.
-    assert bag_log.bag_metrics(log)['mismatch_max'] == pytest.approx(0.0, abs=1e-12)
+    assert bag_metrics.bag_metrics(log)['mismatch_max'] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_wrong_topic_type_and_empty_bags_are_refused(tmp_path):
@@ -236,88 +233,6 @@ def test_wrong_topic_type_and_empty_bags_are_refused(tmp_path):
         writer.write('/effort_commands', serialize_message(float64_array_message(2)), T0)
     with pytest.raises(BagError, match='no joint_states messages'):
         bag_log.read_bag_log(tmp_path / 'quiet')
-
-
-def test_first_per_stamp_and_hold_last():
-    rows = np.array([0, 10, 20, 30])
-    stamps = np.array([10, 30, 10, 40])
-    values = np.array([[1.0], [2.0], [3.0], [4.0]])
-    assert_allclose(bag_log.first_per_stamp(rows, stamps, values)[:, 0],
-                    [np.nan, 1.0, np.nan, 2.0])
-    held = bag_log.hold_last(np.array([[np.nan], [1.0], [np.nan], [np.nan], [5.0]]))
-    assert_allclose(held[:, 0], [0.0, 1.0, 1.0, 1.0, 5.0])
-
-
-def test_mismatch_batch_matches_the_numpy_model():
-    real, nominal = planar_arm.default_arm(), planar_arm.nominal_arm('reverse')
-    q = np.random.default_rng(3).uniform(-np.pi, np.pi, size=(20, 3))
-    expected = [np.linalg.norm(planar_arm.decoupling_matrix(real, qi)
-                               @ np.linalg.inv(planar_arm.decoupling_matrix(nominal, qi))
-                               - np.eye(2), 2) for qi in q]
-    assert_allclose(bag_log.mismatch_batch(real, nominal, q), expected, rtol=1e-9)
-
-
-def _schema_decode(type_name: str, data: bytes):
-    from mcap_ros2._dynamic import generate_dynamic
-    from robust_adaptive_control.recording.schema import schema_definition
-
-    _, text = schema_definition(type_name)
-    return generate_dynamic(type_name, text)[type_name](data)
-
-
-def test_trajectory_parser_reads_back_the_node_message():
-    window = sample_window(lambda t: ((t, 2 * t), (1.0, 2.0), (0.0, -1.0)), 1.25, 0.05, 0.01)
-    data = serialize_message(window_to_trajectory(window, ('x', 'y'), frame_id='base'))
-    names, back = bag_log.parse_joint_trajectory(data)
-    assert names == ('x', 'y')
-    assert back.times == window.times
-    assert back.positions == window.positions
-    assert back.accelerations == window.accelerations
-    decoded = _schema_decode('trajectory_msgs/msg/JointTrajectory', data)
-    assert [list(p.velocities) for p in decoded.points] == [list(v) for v in back.velocities]
-
-
-def test_point_parser_agrees_with_the_schema_decoder():
-    msg = PointStamped()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 5
-    msg.header.frame_id = 'arm_base'
-    msg.point.x, msg.point.y, msg.point.z = 0.25, -0.125, 9.0
-    data = serialize_message(msg)
-    assert bag_log.parse_point_stamped(data) == (3 * NS_PER_S + 5, 0.25, -0.125)
-    decoded = _schema_decode('geometry_msgs/msg/PointStamped', data)
-    assert (decoded.point.x, decoded.point.y) == (0.25, -0.125)
-
-
-@pytest.mark.parametrize('names, position, velocity, effort, frame', [
-    (['joint1', 'joint2', 'joint3'], [0.1, -2.0, 3.5], [1.0, 2.0, 3.0], [0.0, 0.5, 0.0], ''),
-    (['e', 'theta_hat_0', 'saturated'], [1e-300, -0.0, 7.25], [], [], 'odd_frame'),
-    (['j'], [], [], [], 'x'),
-])
-def test_cdr_reader_agrees_with_the_schema_decoder(names, position, velocity, effort, frame):
-    msg = JointState(name=names, position=position, velocity=velocity, effort=effort)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345_678_901
-    msg.header.frame_id = frame
-    data = serialize_message(msg)
-    parse = bag_log.JointStateParser()
-    for _ in range(2):  # the second read reuses the cached name block
-        stamp, got_names, got_pos, got_vel, got_eff = parse(data)
-        assert stamp == 12 * NS_PER_S + 345_678_901
-        assert got_names == tuple(names)
-        assert (got_pos, got_vel, got_eff) == (tuple(position), tuple(velocity), tuple(effort))
-    decoded = _schema_decode('sensor_msgs/msg/JointState', data)
-    assert list(got_pos) == list(decoded.position) and list(got_names) == list(decoded.name)
-
-
-def test_cdr_reader_reads_the_float64_array_and_refuses_other_encodings():
-    from std_msgs.msg import Float64MultiArray
-    from std_msgs.msg import MultiArrayDimension
-
-    msg = Float64MultiArray(data=[1.5, -2.5])
-    msg.layout.dim = [MultiArrayDimension(label='joints', size=2, stride=2)]
-    msg.layout.data_offset = 0
-    assert bag_log.parse_float64_array(serialize_message(msg)) == (1.5, -2.5)
-    with pytest.raises(BagError, match='not plain CDR'):
-        bag_log.CdrReader(b'\x00\x03\x00\x00')
 
 
 # ---------------------------------------------------------------- actuator failure
@@ -357,7 +272,7 @@ def test_failure_bag_gives_the_events_of_the_headless_run(failure_log, failure_r
 def test_failure_bag_gives_the_failure_metrics_of_the_headless_run(failure_log, failure_run):
     from robust_adaptive_control.analysis.failure_metrics import failure_metrics
 
-    got = bag_log.bag_metrics(failure_log)['actuator_failure']
+    got = bag_metrics.bag_metrics(failure_log)['actuator_failure']
     expected = failure_metrics(failure_run, FAILURE_TIME, 2)
     # Same arrays and the same function: equal, except the switch-relative recovery time
     # (0 here), whose step time is an integer-ns stamp in the bag.
@@ -381,7 +296,7 @@ def test_failure_bag_gives_the_failure_metrics_of_the_headless_run(failure_log, 
 
 def test_bag_without_a_failure_has_no_failure_section(arm_log):
     assert arm_log.events == {} and arm_log.warnings == ()
-    assert 'actuator_failure' not in bag_log.bag_metrics(arm_log)
+    assert 'actuator_failure' not in bag_metrics.bag_metrics(arm_log)
 
 
 def test_controller_state_alone_gives_the_switch(failure_run, tmp_path):
@@ -392,7 +307,7 @@ def test_controller_state_alone_gives_the_switch(failure_run, tmp_path):
     assert log.events['switch_time'] == failure_run.events['switch_time']
     assert log.events['detection_latency_steps'] == 3
     assert log.events['detection_source'] is None
-    got = bag_log.bag_metrics(log)['actuator_failure']
+    got = bag_metrics.bag_metrics(log)['actuator_failure']
     assert got['switch_time'] == failure_run.events['switch_time']
     for key in ('failure_time', 'detection_delay', 'error_max_after_failure',
                 'error_rms_before_failure', 'passive_torque_max'):
@@ -413,7 +328,7 @@ def test_status_alone_gives_the_failure_without_a_switch(tmp_path):
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'no_switch', run, extra={
         'simulator/status': (STATUS_TYPE, status)}))
     assert log.events['failure_time'] == 0.2 and log.events['switch_time'] is None
-    got = bag_log.bag_metrics(log)['actuator_failure']
+    got = bag_metrics.bag_metrics(log)['actuator_failure']
     assert got['failure_time'] == 0.2 and got['switch_time'] is None
     assert got['detection_delay'] is None and got['error_rms_after_switch'] is None
     # This run's plant never failed, so the joint's effort is not 0: reported as recorded.
@@ -437,7 +352,8 @@ def test_malformed_status_values_are_ignored_with_a_warning(failure_run, tmp_pat
     # The failure time falls back to the message's sim_time; the switch to the signals.
     assert log.events['failure_time'] == FAILURE_TIME
     assert log.events['switch_time'] == failure_run.events['switch_time']
-    assert bag_log.bag_metrics(log)['actuator_failure']['detection_delay'] == pytest.approx(0.05)
+    failure = bag_metrics.bag_metrics(log)['actuator_failure']
+    assert failure['detection_delay'] == pytest.approx(0.05)
 
 
 def test_truncated_status_message_is_a_bag_error(short_arm_run, tmp_path):
@@ -446,30 +362,6 @@ def test_truncated_status_message_is_a_bag_error(short_arm_run, tmp_path):
         'simulator/status': (STATUS_TYPE, [(10, data)])})
     with pytest.raises(BagError, match='a /simulator/status message is malformed'):
         bag_log.read_bag_log(bag)
-
-
-@pytest.mark.parametrize('values', [{}, {'failed_joints': 'joint3', 'failure_times': ''},
-                                    {'k': 'v\u00e9', 'empty': ''}])
-def test_diagnostic_status_parser_agrees_with_the_schema_decoder(values):
-    data = serialize_message(status_message(values, level=2, name='n', message='m'))
-    got = bag_log.parse_diagnostic_status(data)
-    assert (got.level, got.name, got.message, got.hardware_id) == (2, 'n', 'm', 'arm')
-    assert got.values == values
-    decoded = _schema_decode(STATUS_TYPE, data)
-    assert {kv.key: kv.value for kv in decoded.values} == got.values
-
-
-def test_diagnostic_array_parser_reads_every_status():
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    array = DiagnosticArray(status=[status_message({'a': '1'}, name='x'),
-                                    status_message({}, level=2, name='trajectory: reference',
-                                                   message='why')])
-    array.header.stamp.sec, array.header.frame_id = 3, 'base'
-    got = bag_log.parse_diagnostic_array(serialize_message(array))
-    assert [(s.level, s.name, s.message, s.values) for s in got] == [
-        (0, 'x', 'ok', {'a': '1'}), (2, 'trajectory: reference', 'why', {})]
-    assert bag_log.parse_diagnostic_array(serialize_message(DiagnosticArray())) == ()
 
 
 def test_the_planner_decision_comes_from_the_trajectory_diagnostics(tmp_path):
@@ -493,7 +385,7 @@ def test_the_planner_decision_comes_from_the_trajectory_diagnostics(tmp_path):
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'planner', run, extra=extra))
     assert log.events['decision_action'] == 'continue'
     assert log.events['decision_reason'] == 'after joint 3 failed: continue'
-    section = bag_log.bag_metrics(log)['actuator_failure']
+    section = bag_metrics.bag_metrics(log)['actuator_failure']
     assert section['decision_action'] == 'continue'
 
 
@@ -505,7 +397,7 @@ def test_late_commands_pair_with_their_step_by_value(short_arm_run, tmp_path):
     late = write_run_bag(tmp_path / 'late', run, latency=lambda k: 1_500_000)
     log = bag_log.read_bag_log(late)
     assert_allclose(log.command, run.command, rtol=0, atol=0)
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     assert got['dropped_messages'] == 0 and got['missed_steps'] == 0
     # Without controller/state nothing tells the step: log order, one step off.
     blind = bag_log.read_bag_log(write_run_bag(tmp_path / 'blind', run, controller_state=False,
@@ -528,11 +420,11 @@ def test_foreign_and_non_finite_states_are_left_out_and_counted(short_arm_run, t
     # A third publisher on joint_states mid-run: 200 NaN states between the simulator's, then
     # 20 finite ones stamped 1000 s (the simulator's run lasts 0.5 s).
     run = short_arm_run
-    clean = bag_log.bag_metrics(bag_log.read_bag_log(write_run_bag(tmp_path / 'clean', run)))
+    clean = bag_metrics.bag_metrics(bag_log.read_bag_log(write_run_bag(tmp_path / 'clean', run)))
     foreign = {k: (k * MS + MS // 2, math.nan) for k in range(100, 300)}
     foreign.update({k: (1000 * NS_PER_S + k * MS, 0.5) for k in range(300, 320)})
     log = bag_log.read_bag_log(write_run_bag(tmp_path / 'foreign', run, foreign_states=foreign))
-    got = bag_log.bag_metrics(log)
+    got = bag_metrics.bag_metrics(log)
     assert got['states_dropped'] == {'non_finite': 200, 'inconsistent': 20}
     assert clean['states_dropped'] == {'non_finite': 0, 'inconsistent': 0}
     assert got['duration'] == clean['duration'] == pytest.approx(0.499)
@@ -556,15 +448,8 @@ def test_the_last_valid_estimate_is_reported_when_the_log_ends_without_one(short
                                                                           tmp_path):
     run = short_arm_run
     bag = write_run_bag(tmp_path / 'killed', run, drop_controller_states=range(400, 501))
-    got = bag_log.bag_metrics(bag_log.read_bag_log(bag))
+    got = bag_metrics.bag_metrics(bag_log.read_bag_log(bag))
     names = [f'theta_hat_{i}' for i in range(5)]
     assert got['theta_hat_final'] == pytest.approx([run.signals[n][399] for n in names])
 
 
-def test_longest_non_decreasing_and_consistent_states():
-    assert bag_log.longest_non_decreasing([]) == []
-    assert bag_log.longest_non_decreasing([1, 2, 2, 0, 3]) == [0, 1, 2, 4]
-    stamps = np.array([0, 1, 2, 10**12, 10**12 + 1, 3, 4, 5], dtype=np.int64) * MS
-    logs = np.arange(stamps.size, dtype=np.int64) * MS
-    assert bag_log.consistent_states(stamps, logs).tolist() == [
-        True, True, True, False, False, True, True, True]

@@ -7,7 +7,7 @@ A bag recorded from the nodes (topics of the team interface contract) is read th
 :func:`robust_adaptive_control.analysis.metrics.metrics` reads from a
 :class:`~robust_adaptive_control.scenarios.RunLog` (``model``, ``t``, ``q``, ``qd``, ``command``,
 ``signals``, ``active``, ``passive``), so a bag and a headless run go through the same metric
-code. :func:`bag_metrics` adds what only a bag has: the loop statistics of
+code. :func:`.bag_metrics.bag_metrics` adds what only a bag has: the loop statistics of
 :mod:`.loop_stats`.
 
 Alignment rules (per step k, stamp t_k):
@@ -29,17 +29,16 @@ Alignment rules (per step k, stamp t_k):
   given arm data (real, default theory 4.1) and nominal data (default pattern of theory 4.1).
 
 Messages come raw from :func:`~robust_adaptive_control.recording.bag_reader.iter_raw` and are
-parsed by :class:`CdrReader` (fixed layouts of the five topic types; several times faster than
-schema-driven decoding at one message per control step).
+parsed by :mod:`robust_adaptive_control.recording.cdr` (fixed layouts of the run's topic types;
+several times faster than schema-driven decoding at one message per control step). The alignment
+helpers are :mod:`.bag_alignment`, the metrics of a bag :mod:`.bag_metrics`.
 """
 
 from __future__ import annotations
 
-from bisect import bisect_right
 from collections.abc import Callable
 from collections.abc import Iterable
 from collections.abc import Mapping
-from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import field
 import math
@@ -51,15 +50,18 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from robust_adaptive_control.analysis import metrics
+from robust_adaptive_control.analysis.bag_alignment import consistent_states
+from robust_adaptive_control.analysis.bag_alignment import first_per_stamp
+from robust_adaptive_control.analysis.bag_alignment import hold_last
+from robust_adaptive_control.analysis.bag_alignment import mismatch_batch
+from robust_adaptive_control.analysis.bag_alignment import reference_at
+from robust_adaptive_control.analysis.bag_alignment import reference_model_output
 from robust_adaptive_control.analysis.failure_events import failure_events
-from robust_adaptive_control.analysis.failure_events import failure_section
 from robust_adaptive_control.analysis.failure_events import PLANNER_STATUS
 from robust_adaptive_control.analysis.loop_stats import command_steps
 from robust_adaptive_control.analysis.loop_stats import loop_stats
 from robust_adaptive_control.analysis.loop_stats import LoopStats
 from robust_adaptive_control.control.mrac import MracGains
-from robust_adaptive_control.control.reference_model import ReferenceModel
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.dynamics.planar_arm import default_arm
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
@@ -67,10 +69,15 @@ from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.planning.kinematics import forward_kinematics_batch
 from robust_adaptive_control.planning.reference_stream import ReferenceBuffer
 from robust_adaptive_control.planning.reference_stream import Window
-from robust_adaptive_control.planning.singularity import decoupling_matrix_3link
 from robust_adaptive_control.planning.singularity import gram_det_batch
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
+from robust_adaptive_control.recording.cdr import JointStateParser
+from robust_adaptive_control.recording.cdr import parse_diagnostic_array
+from robust_adaptive_control.recording.cdr import parse_diagnostic_status
+from robust_adaptive_control.recording.cdr import parse_float64_array
+from robust_adaptive_control.recording.cdr import parse_joint_trajectory
+from robust_adaptive_control.recording.cdr import parse_point_stamped
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.units import NS_PER_S
 
@@ -136,232 +143,6 @@ def _check_types(roles: Mapping[str, str | None], types: Mapping[str, str]) -> N
             raise BagError(f'topic {topic} has type {types[topic]}; expected {expected}')
 
 
-# ---------------------------------------------------------------- CDR of the run's types
-
-
-class CdrReader:
-    """
-    Minimal reader of plain CDR (XCDR1, either byte order) for the run's five message types.
-
-    ``mcap_ros2`` decodes any type from its schema but costs tens of microseconds per message
-    (milliseconds per reference window); ``joint_states``, ``controller/state`` and
-    ``effort_commands`` carry one message per control step (150 000 each in a 150 s joint run),
-    so the fixed layouts of the types in :data:`ROLES` are read here with
-    :func:`struct.unpack_from` (the topic types are checked first). Alignment follows
-    ``mcap_ros2``: each primitive is aligned to its size relative to the end of the 4-byte
-    encapsulation header; an empty sequence has no padding.
-
-    :param data: the serialized message, encapsulation header included.
-    :raises BagError: not plain CDR.
-    """
-
-    __slots__ = ('data', 'offset', 'order')
-
-    def __init__(self, data: bytes) -> None:
-        if len(data) < 4 or data[0] != 0 or data[1] not in _CDR_ORDER:
-            raise BagError(f'a message is not plain CDR (encapsulation {bytes(data[:4])!r})')
-        self.data = data
-        self.order = _CDR_ORDER[data[1]]
-        self.offset = 4
-
-    def _align(self, size: int) -> None:
-        self.offset += -(self.offset - 4) % size
-
-    def uint8(self) -> int:
-        """Read an unsigned 8-bit integer (``byte``, ``uint8``)."""
-        value = self.data[self.offset]
-        self.offset += 1
-        return value
-
-    def uint32(self) -> int:
-        """Read an unsigned 32-bit integer."""
-        self._align(4)
-        value = struct.unpack_from(self.order + 'I', self.data, self.offset)[0]
-        self.offset += 4
-        return value
-
-    def int32(self) -> int:
-        """Read a signed 32-bit integer."""
-        self._align(4)
-        value = struct.unpack_from(self.order + 'i', self.data, self.offset)[0]
-        self.offset += 4
-        return value
-
-    def string(self) -> str:
-        """Read a string (uint32 length including the terminating NUL, then the bytes)."""
-        length = self.uint32()
-        end = self.offset + length
-        if end > len(self.data):
-            raise struct.error('string runs past the end of the message')
-        text = bytes(self.data[self.offset:max(self.offset, end - 1)]).decode('utf-8')
-        self.offset = end
-        return text
-
-    def strings(self) -> tuple[str, ...]:
-        """Read a sequence of strings."""
-        return tuple(self.string() for _ in range(self.uint32()))
-
-    def float64s(self) -> tuple[float, ...]:
-        """Read a sequence of float64."""
-        count = self.uint32()
-        if count == 0:
-            return ()
-        self._align(8)
-        values = struct.unpack_from(f'{self.order}{count}d', self.data, self.offset)
-        self.offset += 8 * count
-        return values
-
-    def float64(self) -> float:
-        """Read a float64."""
-        self._align(8)
-        value = struct.unpack_from(self.order + 'd', self.data, self.offset)[0]
-        self.offset += 8
-        return value
-
-    def stamp_ns(self) -> int:
-        """Read a ``builtin_interfaces/Time`` (or ``Duration``) as integer nanoseconds."""
-        sec = self.int32()
-        return sec * NS_PER_S + self.uint32()
-
-
-_CDR_ORDER = {0x00: '>', 0x01: '<'}  # CDR_BE, CDR_LE
-
-
-class JointStateParser:
-    """
-    Read serialized ``sensor_msgs/msg/JointState`` messages of one topic.
-
-    The names of consecutive messages rarely change, so the bytes of the last name block are
-    kept: when the next message repeats them, the names are not decoded again.
-    """
-
-    def __init__(self) -> None:
-        self._block = b''
-        self._names: tuple[str, ...] = ()
-
-    def __call__(self, data: bytes) -> tuple[int, tuple[str, ...], tuple[float, ...],
-                                             tuple[float, ...], tuple[float, ...]]:
-        """
-        Read one message.
-
-        :param data: CDR bytes.
-        :return: ``(stamp_ns, name, position, velocity, effort)``.
-        :raises struct.error: the data end early.
-        """
-        cdr = CdrReader(data)
-        stamp = cdr.stamp_ns()
-        cdr.string()  # header.frame_id
-        start = cdr.offset
-        block = self._block
-        if block and data[start:start + len(block)] == block:
-            cdr.offset = start + len(block)
-        else:
-            self._names = cdr.strings()
-            self._block = bytes(data[start:cdr.offset])
-        return stamp, self._names, cdr.float64s(), cdr.float64s(), cdr.float64s()
-
-
-def parse_float64_array(data: bytes) -> tuple[float, ...]:
-    """
-    Read the ``data`` of a serialized ``std_msgs/msg/Float64MultiArray`` (layout skipped).
-
-    :param data: CDR bytes.
-    :return: the values.
-    :raises struct.error: the data end early.
-    """
-    cdr = CdrReader(data)
-    for _ in range(cdr.uint32()):  # layout.dim[]: label, size, stride
-        cdr.string()
-        cdr.uint32()
-        cdr.uint32()
-    cdr.uint32()  # layout.data_offset
-    return cdr.float64s()
-
-
-def parse_joint_trajectory(data: bytes) -> tuple[tuple[str, ...], Window]:
-    """
-    Read a serialized ``trajectory_msgs/msg/JointTrajectory`` (a ``reference`` window).
-
-    :param data: CDR bytes.
-    :return: ``(joint_names, window)``, times in s (header stamp + time_from_start, summed
-        in whole nanoseconds); the points' effort is skipped.
-    :raises struct.error: the data end early.
-    """
-    cdr = CdrReader(data)
-    start = cdr.stamp_ns()
-    cdr.string()  # header.frame_id
-    names = cdr.strings()
-    window = Window([], [], [], [])
-    for _ in range(cdr.uint32()):
-        window.positions.append(cdr.float64s())
-        window.velocities.append(cdr.float64s())
-        window.accelerations.append(cdr.float64s())
-        cdr.float64s()  # effort
-        window.times.append((start + cdr.stamp_ns()) / NS_PER_S)
-    return names, window
-
-
-def parse_point_stamped(data: bytes) -> tuple[int, float, float]:
-    """
-    Read a serialized ``geometry_msgs/msg/PointStamped``.
-
-    :param data: CDR bytes.
-    :return: ``(stamp_ns, x, y)`` (ns, m, m).
-    :raises struct.error: the data end early.
-    """
-    cdr = CdrReader(data)
-    stamp = cdr.stamp_ns()
-    cdr.string()  # header.frame_id
-    return stamp, cdr.float64(), cdr.float64()
-
-
-class DiagnosticStatus(NamedTuple):
-    """A ``diagnostic_msgs/msg/DiagnosticStatus`` as read from the bag."""
-
-    level: int
-    name: str
-    message: str
-    hardware_id: str
-    values: dict[str, str]
-
-
-def parse_diagnostic_status(data: bytes) -> DiagnosticStatus:
-    """
-    Read a serialized ``diagnostic_msgs/msg/DiagnosticStatus`` (``simulator/status``).
-
-    :param data: CDR bytes.
-    :return: level, name, message, hardware_id and the ``values`` as ``{key: value}`` (a
-        repeated key keeps its last value).
-    :raises struct.error: the data end early.
-    """
-    return _read_status(CdrReader(data))
-
-
-def parse_diagnostic_array(data: bytes) -> tuple[DiagnosticStatus, ...]:
-    """
-    Read a serialized ``diagnostic_msgs/msg/DiagnosticArray`` (``diagnostics``): its statuses.
-
-    :param data: CDR bytes.
-    :raises struct.error: the data end early.
-    """
-    cdr = CdrReader(data)
-    cdr.stamp_ns()
-    cdr.string()  # header.frame_id
-    return tuple(_read_status(cdr) for _ in range(cdr.uint32()))
-
-
-def _read_status(cdr: CdrReader) -> DiagnosticStatus:
-    if cdr.offset >= len(cdr.data):
-        raise struct.error('the message ends before its level')
-    level = cdr.uint8()
-    name, message, hardware_id = cdr.string(), cdr.string(), cdr.string()
-    values = {}
-    for _ in range(cdr.uint32()):
-        key = cdr.string()
-        values[key] = cdr.string()
-    return DiagnosticStatus(level, name, message, hardware_id, values)
-
-
 # ---------------------------------------------------------------- collecting messages
 
 
@@ -423,7 +204,8 @@ def _on_signals(out: _Collected, log_ns: int, data: bytes) -> None:
 
 
 def _on_reference(out: _Collected, log_ns: int, data: bytes) -> None:
-    names, window = parse_joint_trajectory(data)
+    names, parts = parse_joint_trajectory(data)
+    window = Window(*parts)
     if out.buffer is None:
         if not names:
             raise BagError('a reference message has no joint_names')
@@ -481,115 +263,6 @@ def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collec
         raise BagError(f'a {topic} message is malformed ({err})') from err
     out.command_stamps = exact_command_stamps(out)
     return out
-
-
-# ---------------------------------------------------------------- alignment
-
-
-def first_per_stamp(row_stamps: IntArray, stamps: IntArray, values: Array) -> Array:
-    """
-    For each row stamp, the first value (in the given order) carrying that stamp.
-
-    :param row_stamps: stamps of the rows (ns), sorted, shape (N,).
-    :param stamps: stamp of each value (ns), shape (M,).
-    :param values: the values in arrival order, shape (M, ...).
-    :return: shape (N, ...); NaN where no value has the row's stamp.
-    """
-    values = np.asarray(values, dtype=float)
-    out = np.full((row_stamps.size, *values.shape[1:]), math.nan)
-    if stamps.size == 0 or row_stamps.size == 0:
-        return out
-    unique, first = np.unique(stamps, return_index=True)
-    where = np.clip(np.searchsorted(unique, row_stamps), 0, unique.size - 1)
-    hit = unique[where] == row_stamps
-    out[hit] = values[first[where[hit]]]
-    return out
-
-
-def hold_last(values: Array) -> Array:
-    """
-    Fill rows with a NaN by the last complete row before them (zeros before the first).
-
-    :param values: shape (N, r).
-    :return: a new array, shape (N, r).
-    """
-    known = np.all(np.isfinite(values), axis=1)
-    last = np.maximum.accumulate(np.where(known, np.arange(known.size), -1))
-    return np.where((last >= 0)[:, None], values[np.maximum(last, 0)], 0.0)
-
-
-def reference_at(buffer: ReferenceBuffer | None, t: Array, dimension: int) -> tuple[Array, ...]:
-    """
-    Evaluate the merged reference at each time: positions, velocities and accelerations.
-
-    :param buffer: merged windows, or None when no reference was recorded.
-    :param t: times (s), shape (N,).
-    :param dimension: components of the reference (2 for the tip, 1 for r).
-    :return: three arrays of shape (N, dimension); NaN outside the buffered span.
-    """
-    out = tuple(np.full((t.size, dimension), math.nan) for _ in range(3))
-    if buffer is None:
-        return out
-    for i, ti in enumerate(t):
-        if buffer.covers(ti, ti):
-            out[0][i], out[1][i], out[2][i] = buffer.evaluate(float(ti))
-    return out
-
-
-def reference_model_output(buffer: ReferenceBuffer | None, t: Array, dt: float,
-                           gains: MracGains) -> tuple[Array, Array]:
-    """
-    Output of the MRAC reference model (theory 2.1) driven by the recorded r(t), at the rows.
-
-    :param buffer: merged ``reference`` windows of r (rad), or None.
-    :param t: row times (s), shape (N,), increasing.
-    :param dt: control period (s): the model's RK4 step.
-    :param gains: the model's a0, a1, b.
-    :return: ``(thm, thm')`` (rad, rad/s), shape (N,) each; NaN from the first row whose next
-        step the reference does not cover.
-    """
-    thm, thmd = np.full(t.size, math.nan), np.full(t.size, math.nan)
-    if buffer is None:
-        return thm, thmd
-    model = ReferenceModel(gains.a0, gains.a1, gains.b, dt)
-    command = buffer.evaluate_scalar
-    for i, ti in enumerate(t):
-        ti = float(ti)
-        if not buffer.covers(ti, ti + dt):
-            break
-        thm[i], thmd[i] = model.sample(ti, command)
-        model.advance(ti, command(ti)[0], command)
-    return thm, thmd
-
-
-# ---------------------------------------------------------------- arm model signals
-
-
-def decoupling_batch(params: PlanarArmParams, q: Array) -> Array:
-    """
-    ``D_a(q)`` for many configurations (closed form for 3 links, else the general model).
-
-    :param params: arm data.
-    :param q: joint angles (rad), shape (N, n).
-    :return: shape (N, 2, r).
-    """
-    if params.n == 3:
-        return decoupling_matrix_3link(params, q)
-    return np.stack([planar_arm.decoupling_matrix(params, qi) for qi in q])
-
-
-def mismatch_batch(real: PlanarArmParams, nominal: PlanarArmParams, q: Array) -> Array:
-    """
-    ``||D_a Dhat_a^+ - I||`` (induced 2-norm) along a run, theory 3.1 ``mismatch_max``.
-
-    :param real: the plant's arm data.
-    :param nominal: the controller's nominal data.
-    :param q: joint angles (rad), shape (N, n).
-    :return: shape (N,).
-    """
-    d_real = decoupling_batch(real, q)
-    d_hat_pinv = np.linalg.pinv(decoupling_batch(nominal, q))
-    return np.linalg.norm(d_real @ d_hat_pinv - np.eye(d_real.shape[1]), ord=2, axis=(1, 2))
 
 
 # ---------------------------------------------------------------- the log
@@ -724,58 +397,6 @@ class BagLog:
         if self.effort.shape[0] == 0:
             return self.effort.copy()
         return np.vstack([self.effort[1:], self.effort[-1:]])
-
-
-# A stamp jump of more than this (ns of simulation time) that is also more than JUMP_SPEED
-# times the log time it took is not the simulator stepping: the states after it belong to
-# another stream (a foreign publisher, an injected or replayed state).
-JUMP_NS = 1_000_000_000
-JUMP_SPEED = 100.0
-
-
-def longest_non_decreasing(values: Sequence[int]) -> list[int]:
-    """Return the indices of a longest non-decreasing subsequence of ``values`` (in order)."""
-    tails: list[int] = []  # tails[L] = index ending the best subsequence of length L + 1
-    tail_values: list[int] = []
-    before = [-1] * len(values)
-    for i, v in enumerate(values):
-        at = bisect_right(tail_values, v)
-        before[i] = tails[at - 1] if at > 0 else -1
-        if at == len(tails):
-            tails.append(i)
-            tail_values.append(v)
-        else:
-            tails[at] = i
-            tail_values[at] = v
-    out: list[int] = []
-    i = tails[-1] if tails else -1
-    while i >= 0:
-        out.append(i)
-        i = before[i]
-    return out[::-1]
-
-
-def consistent_states(stamps: IntArray, logs: IntArray) -> NDArray[np.bool_]:
-    """
-    Mask of the states that form the run: one stream whose stamps grow with log time.
-
-    In log order, the longest non-decreasing run of stamps is kept (a state stamped in the
-    past is out of order); it is cut where the stamp jumps by more than :data:`JUMP_NS` at
-    more than :data:`JUMP_SPEED` times wall speed, and the longest piece is the run.
-    """
-    order = np.argsort(logs, kind='stable')
-    kept = order[longest_non_decreasing(stamps[order].tolist())]
-    if kept.size > 1:
-        jump = np.diff(stamps[kept])
-        took = np.diff(logs[kept])
-        cuts = np.flatnonzero((jump > JUMP_NS) & (jump > JUMP_SPEED * np.maximum(took, 1)))
-        if cuts.size:
-            bounds = np.concatenate([[0], cuts + 1, [kept.size]])
-            longest = int(np.argmax(np.diff(bounds)))
-            kept = kept[bounds[longest]:bounds[longest + 1]]
-    mask = np.zeros(stamps.size, dtype=bool)
-    mask[kept] = True
-    return mask
 
 
 def _states(raw: _Collected, path: Path) -> tuple[IntArray, IntArray, IntArray, Array,
@@ -1063,84 +684,3 @@ def _loop(raw: _Collected, stamps: IntArray, logs: IntArray, roles: Mapping[str,
                           command_stamp_ns=raw.command_stamps if commands is not None else None)
     except ValueError as err:
         raise BagError(f'no loop statistics: {err}') from err
-
-
-# ---------------------------------------------------------------- metrics of a bag
-
-
-def _json_value(value: Any) -> Any:
-    """Plain JSON types: numpy scalars to Python numbers, NaN and inf to None, tuples to lists."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_value(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_json_value(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
-
-
-def window_key(kind: str, start: float) -> str:
-    """Metric key of an error window: ``error_rms_after_2s``, ``error_max_after_2.5s``."""
-    return f'error_{kind}_after_{start:g}s'
-
-
-def _window_metrics(view: MetricLog, error: Array, after: Sequence[float],
-                    have: Mapping[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for start in after:
-        for kind, fn in (('rms', metrics.rms_after), ('max', metrics.max_after)):
-            key = window_key(kind, start)
-            if key not in have:
-                out[key] = fn(view.t, error, float(start))
-    return out
-
-
-def _torque_rms(view: MetricLog) -> list[float | None]:
-    start = float(view.t[0]) if view.t.size else 0.0
-    return [metrics.rms_after(view.t, view.command[:, j], start)
-            for j in range(view.command.shape[1])]
-
-
-def _share(values: Array | None) -> float | None:
-    if values is None:
-        return None
-    values = values[np.isfinite(values)]
-    return float(np.mean(values > 0.5)) if values.size else None
-
-
-def bag_metrics(log: BagLog, after: Sequence[float] | None = None) -> dict[str, Any]:
-    """
-    Metrics of a bag: theory 3.1 keys through :mod:`.metrics`, then the bag's own keys.
-
-    :param log: the bag's :class:`BagLog`.
-    :param after: start times (s) of the error windows; default :data:`DEFAULT_AFTER` of the
-        model. The keys of theory 3.1 are always there; other start times add
-        ``error_rms_after_<T>s`` and ``error_max_after_<T>s``.
-    :return: ``{key: value}`` in a stable order, plain JSON types (None where unknown); an arm
-        bag with an actuator failure adds ``actuator_failure``
-        (:func:`.failure_events.failure_section`: failure and switch times, errors before and
-        after, torques), absent otherwise.
-    """
-    view = log.metric_log()
-    after = DEFAULT_AFTER[log.model] if after is None else tuple(after)
-    out: dict[str, Any] = {'model': log.model}
-    out.update(metrics.metrics(view))
-    error = np.linalg.norm(np.column_stack([view.signals['e_x'], view.signals['e_y']]), axis=1) \
-        if log.model == 'arm' else np.abs(view.signals['e'])
-    out.update(_window_metrics(view, error, after, out))
-    out['torque_rms' if log.model == 'arm' else 'input_rms'] = _torque_rms(view)
-    out['saturation_share'] = _share(view.signals.get('saturated'))
-    if log.model == 'arm':
-        out['det_source'] = log.arm_source
-        out['det_nominal_source'] = log.nominal_source
-    out.update(log.loop.as_dict())
-    out['control_steps'] = log.loop.control_steps
-    out['duration'] = float(log.t[-1] - log.t[0]) if log.t.size else 0.0
-    out['states_dropped'] = dict(log.states_dropped)
-    if log.events and log.model == 'arm':
-        out['actuator_failure'] = failure_section(view, log.events, DEFAULT_AFTER['arm'][0])
-    return _json_value(out)

@@ -22,11 +22,11 @@ import sys
 import textwrap
 from typing import Any
 
-from robust_adaptive_control.analysis.bag_log import bag_metrics
 from robust_adaptive_control.analysis.bag_log import bag_name
 from robust_adaptive_control.analysis.bag_log import BagLog
 from robust_adaptive_control.analysis.bag_log import MODELS
 from robust_adaptive_control.analysis.bag_log import read_bag_log
+from robust_adaptive_control.analysis.bag_metrics import bag_metrics
 from robust_adaptive_control.analysis.plots import plot_bag
 from robust_adaptive_control.analysis.plots import plot_comparison
 from robust_adaptive_control.dynamics.planar_arm import default_arm

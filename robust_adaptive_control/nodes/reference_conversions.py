@@ -2,7 +2,9 @@
 JointTrajectory <-> reference windows (``planning.reference_stream.Window``), and fast readers.
 
 The readers of serialized (CDR) messages serve the controller's raw subscriptions: its
-``reference`` windows and its 1 kHz ``joint_states``.
+``reference`` windows and its 1 kHz ``joint_states`` (the byte-level parsing is
+:mod:`robust_adaptive_control.recording.cdr`'s fast path; here the results become messages'
+values and windows).
 
 The ``reference`` topic (team interface contract): ``header.stamp`` is the time of the first
 point, each point carries positions, velocities, accelerations (one value per name in
@@ -14,18 +16,14 @@ nanoseconds) come back bit for bit.
 from __future__ import annotations
 
 from collections.abc import Sequence
-import struct
 
 from builtin_interfaces.msg import Duration
 from builtin_interfaces.msg import Time
 from robust_adaptive_control.planning.reference_stream import Window
+from robust_adaptive_control.recording import cdr
 from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from trajectory_msgs.msg import JointTrajectoryPoint
-
-_U32 = struct.Struct('<I')
-_TIME = struct.Struct('<iI')
-_CDR_LE = b'\x00\x01'  # encapsulation: plain CDR, little endian
 
 ARM_REFERENCE_NAMES = ('x', 'y')
 """``joint_names`` of the Cartesian tip reference (m, m/s, m/s^2 in the arm base frame)."""
@@ -108,30 +106,6 @@ def trajectory_to_window(msg: JointTrajectory) -> tuple[tuple[str, ...], Window]
     return names, window
 
 
-def _align(offset: int, size: int) -> int:
-    """Next offset aligned to ``size`` bytes, counted from the end of the 4-byte encapsulation."""
-    return 4 + (offset - 4 + size - 1) // size * size
-
-
-def _string(data: bytes, offset: int) -> tuple[str, int]:
-    offset = _align(offset, 4)
-    (length,) = _U32.unpack_from(data, offset)
-    start = offset + 4
-    if length == 0 or start + length > len(data):
-        raise ValueError('malformed message: a string overruns the data')
-    return data[start:start + length - 1].decode(), start + length
-
-
-def _doubles(data: bytes, offset: int) -> tuple[tuple[float, ...], int]:
-    offset = (offset + 3) & ~3
-    (count,) = _U32.unpack_from(data, offset)
-    offset += 4
-    if not count:
-        return (), offset
-    offset = 4 + ((offset - 4 + 7) & ~7)
-    return struct.unpack_from(f'<{count}d', data, offset), offset + 8 * count
-
-
 def serialized_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tuple[float, ...],
                                                  tuple[float, ...]]:
     """
@@ -146,7 +120,7 @@ def serialized_joint_state(data: bytes) -> tuple[int, int, tuple[str, ...], tupl
         them (their lengths are for the caller to check).
     :raises ValueError: when the bytes are not a JointState.
     """
-    sec, nanosec, names, positions, velocities, _ = _joint_state(data, False)
+    sec, nanosec, names, positions, velocities, _ = cdr.read_joint_state(data, False)
     return sec, nanosec, names, positions, velocities
 
 
@@ -159,30 +133,7 @@ def serialized_joint_state_effort(data: bytes) -> tuple[int, int, tuple[str, ...
     :return: ``(sec, nanosec, names, positions, velocities, efforts)``.
     :raises ValueError: when the bytes are not a JointState.
     """
-    return _joint_state(data, True)
-
-
-def _joint_state(data: bytes, with_effort: bool) -> tuple[int, int, tuple[str, ...],
-                                                          tuple[float, ...], tuple[float, ...],
-                                                          tuple[float, ...]]:
-    if data[:2] != _CDR_LE:
-        raise ValueError(f'unsupported encapsulation {bytes(data[:2]).hex()} (expected 0001)')
-    try:
-        sec, nanosec = _TIME.unpack_from(data, 4)
-        _, offset = _string(data, 12)  # header.frame_id
-        offset = (offset + 3) & ~3
-        (count,) = _U32.unpack_from(data, offset)
-        offset += 4
-        names = []
-        for _ in range(count):
-            name, offset = _string(data, offset)
-            names.append(name)
-        positions, offset = _doubles(data, offset)
-        velocities, offset = _doubles(data, offset)
-        efforts = _doubles(data, offset)[0] if with_effort else ()
-    except (struct.error, UnicodeDecodeError, ValueError) as err:
-        raise ValueError(f'malformed JointState message: {err}') from None
-    return sec, nanosec, tuple(names), positions, velocities, efforts
+    return cdr.read_joint_state(data, True)
 
 
 def serialized_trajectory_to_window(data: bytes) -> tuple[tuple[str, ...], Window]:
@@ -197,60 +148,7 @@ def serialized_trajectory_to_window(data: bytes) -> tuple[tuple[str, ...], Windo
     :return: ``(joint_names, window)`` with times in s (stamp + time_from_start).
     :raises ValueError: with a sentence naming the defect.
     """
-    if data[:2] != _CDR_LE:
-        raise ValueError(f'unsupported encapsulation {bytes(data[:2]).hex()} (expected 0001)')
-    try:
-        return _parse_trajectory(data)
-    except (struct.error, UnicodeDecodeError) as err:
-        raise ValueError(f'malformed JointTrajectory message: {err}') from None
+    names, parts = cdr.read_joint_trajectory(data)
+    return names, Window(*parts)
 
 
-def _parse_trajectory(data: bytes) -> tuple[tuple[str, ...], Window]:
-    sec, nanosec = _TIME.unpack_from(data, 4)
-    stamp_ns = sec * NS_PER_S + nanosec
-    _, offset = _string(data, 12)  # header.frame_id
-    offset = _align(offset, 4)
-    (count,) = _U32.unpack_from(data, offset)
-    offset += 4
-    names = []
-    for _ in range(count):
-        name, offset = _string(data, offset)
-        names.append(name)
-    if not names:
-        raise ValueError('joint_names is empty; the reference needs its component names')
-    n = len(names)
-    offset = _align(offset, 4)
-    (points,) = _U32.unpack_from(data, offset)
-    offset += 4
-    return tuple(names), _parse_points(data, offset, points, n, stamp_ns)
-
-
-def _parse_points(data: bytes, offset: int, points: int, n: int, stamp_ns: int) -> Window:
-    """Read the points of a JointTrajectory, inlined for speed (one struct call per array)."""
-    u32 = _U32.unpack_from
-    time_of = _TIME.unpack_from
-    vector = struct.Struct(f'<{n}d').unpack_from
-    size = 8 * n
-    window = Window([], [], [], [])
-    times, columns = window.times, window[1:]
-    for i in range(points):
-        for field, column in zip(('positions', 'velocities', 'accelerations'), columns,
-                                 strict=True):
-            offset = (offset + 3) & ~3
-            (count,) = u32(data, offset)
-            if count != n:
-                raise ValueError(
-                    f'points[{i}].{field} has {count} values; joint_names has {n}')
-            offset = 4 + ((offset + 7) & ~7)  # count, then doubles aligned to 8 past the header
-            column.append(vector(data, offset))
-            offset += size
-        offset = (offset + 3) & ~3
-        (effort,) = u32(data, offset)
-        offset += 4
-        if effort:
-            offset = 4 + ((offset - 4 + 7) & ~7) + 8 * effort
-        offset = (offset + 3) & ~3
-        t_sec, t_nanosec = time_of(data, offset)
-        offset += 8
-        times.append((stamp_ns + t_sec * NS_PER_S + t_nanosec) / NS_PER_S)
-    return window

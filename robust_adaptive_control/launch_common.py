@@ -71,6 +71,18 @@ class DemoScenario:
         """Simulation time of a default run (s): the reference plus the settling time."""
         return self.duration + SETTLE_TIME
 
+    @property
+    def headless_scenario(self) -> Any:
+        """
+        The headless twin: the :data:`..scenarios.SCENARIOS` entry named ``headless``.
+
+        Imported here, not at the top: the launch files import this module, and the headless
+        scenarios pull in the whole core.
+        """
+        from robust_adaptive_control.scenarios import SCENARIOS
+
+        return SCENARIOS[self.headless]
+
 
 FAILURE_TIME = 2.5  # s: the actuator fails half-way round the 5 s circle
 FAILURE_TORQUE_LIMIT = 10.0  # N m per joint, as in the headless failure scenarios
@@ -96,7 +108,9 @@ def failure_parameters(joint: str, policy: str = 'stop') -> dict[str, dict[str, 
     }
 
 
-SCENARIOS: dict[str, DemoScenario] = {s.name: s for s in (
+# The demo's and the launch files' scenarios (by launch-file name), each naming its headless
+# twin in scenarios.SCENARIOS (test_launch_files.py checks every name).
+DEMO_SCENARIOS: dict[str, DemoScenario] = {s.name: s for s in (
     DemoScenario('arm_cartesian', 'arm', 'cartesian', 'circle', 'arm_default', 5.0,
                  description='3-link arm, joint 3 passive, robust adaptive Cartesian law, '
                  'default circle'),
@@ -281,7 +295,7 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
-    spec = SCENARIOS[scenario]
+    spec = DEMO_SCENARIOS[scenario]
     mode = LaunchConfiguration('mode').perform(context)
     record = LaunchConfiguration('record').perform(context).lower() == 'true'
     duration = float(LaunchConfiguration('duration').perform(context))
@@ -375,7 +389,7 @@ def scenario_launch_description(scenario: str) -> Any:
     launch shuts down, which stops the recorder (it finishes its bag). Any other node's exit
     shuts the launch down at once.
 
-    :param scenario: a key of :data:`SCENARIOS`.
+    :param scenario: a key of :data:`DEMO_SCENARIOS`.
     :return: the ``launch.LaunchDescription``.
     """
     from launch.actions import DeclareLaunchArgument
@@ -383,9 +397,9 @@ def scenario_launch_description(scenario: str) -> Any:
 
     from launch import LaunchDescription
 
-    if scenario not in SCENARIOS:
-        raise ValueError(f'unknown scenario {scenario!r}; choose one of {list(SCENARIOS)}')
-    spec = SCENARIOS[scenario]
+    if scenario not in DEMO_SCENARIOS:
+        raise ValueError(f'unknown scenario {scenario!r}; choose one of {list(DEMO_SCENARIOS)}')
+    spec = DEMO_SCENARIOS[scenario]
     return LaunchDescription([
         DeclareLaunchArgument('mode', default_value='realtime', choices=list(MODES),
                               description='simulator schedule: realtime or lockstep'),

@@ -56,7 +56,7 @@ from robust_adaptive_control.cli.demo_runs import format_parameter
 from robust_adaptive_control.cli.demo_runs import parse_summary
 from robust_adaptive_control.cli.demo_runs import ros_arguments
 from robust_adaptive_control.launch_common import config_file
-from robust_adaptive_control.launch_common import SCENARIOS
+from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.recording.bag_reader import message_counts
 from robust_adaptive_control.scenarios import run_scenario
 from support import processes
@@ -106,8 +106,9 @@ class DemoRun:
     @cached_property
     def analysis(self) -> tuple:
         """Read the bag again: the per-step log and the metrics."""
-        arm_yaml = config_file('simulator') if SCENARIOS[self.scenario].model == 'arm' else None
-        return analyze_log(self.bag, model=SCENARIOS[self.scenario].model, arm_yaml=arm_yaml)
+        model = DEMO_SCENARIOS[self.scenario].model
+        arm_yaml = config_file('simulator') if model == 'arm' else None
+        return analyze_log(self.bag, model=model, arm_yaml=arm_yaml)
 
     def analysed(self) -> dict:
         """Return the bag's metrics plus the supplementary ones the bands need."""
@@ -240,7 +241,7 @@ def assert_controller_topics_complete(run: DemoRun) -> None:
 
 def assert_matches_headless(run: DemoRun) -> None:
     # The metrics use the steps with a tracking error: the answered ones.
-    spec = SCENARIOS[run.scenario]
+    spec = DEMO_SCENARIOS[run.scenario]
     steps = run.answered_steps
     headless = metrics(run_scenario(spec.headless, duration=steps * DT))
     for key, expected in headless.items():
@@ -258,7 +259,7 @@ def assert_matches_headless(run: DemoRun) -> None:
 def test_lockstep_run_ends_and_reports_its_set_up(runs, scenario):
     run = runs.lockstep(scenario)
     assert_succeeded(run)
-    spec = SCENARIOS[scenario]
+    spec = DEMO_SCENARIOS[scenario]
     record = run.record
     assert (record['scenario'], record['law'], record['model']) == (spec.name, spec.law,
                                                                     spec.model)

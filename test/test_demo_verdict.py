@@ -31,11 +31,11 @@ from robust_adaptive_control.cli.demo_verdict import describe_failed_band
 from robust_adaptive_control.cli.demo_verdict import format_number
 from robust_adaptive_control.cli.demo_verdict import health_checks
 from robust_adaptive_control.cli.demo_verdict import judge
+from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.launch_common import LOW_PRIORITY_NICE
 from robust_adaptive_control.launch_common import niceness
 from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import RealtimeSettings
-from robust_adaptive_control.launch_common import SCENARIOS
 
 # A realtime simulator's final counts line with the loop keys: 5750 steps, 1 missed (0.017 %),
 # latency p99 410 us, no overruns.
@@ -242,7 +242,7 @@ def test_bad_thresholds_are_refused(args, capsys, tmp_path):
 
 
 def test_the_controller_runs_one_below_the_simulator_in_realtime():
-    spec = SCENARIOS['arm_cartesian']
+    spec = DEMO_SCENARIOS['arm_cartesian']
     fifo = node_parameters(spec, 'realtime', realtime=RealtimeSettings.for_priority(20))
     assert fifo['simulator']['realtime_priority'] == 20
     assert fifo['controller']['realtime_priority'] == 19

@@ -23,9 +23,9 @@ import types
 import pytest
 from rclpy.parameter import Parameter
 from robust_adaptive_control import launch_common
+from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import RealtimeSettings
-from robust_adaptive_control.launch_common import SCENARIOS
 from robust_adaptive_control.nodes import controller_config
 from robust_adaptive_control.nodes import controller_node
 from robust_adaptive_control.nodes import recorder_node
@@ -116,7 +116,7 @@ def console_scripts():
 
 
 def test_one_launch_file_per_scenario_and_each_compiles():
-    assert {path.name.removesuffix('.launch.py') for path in LAUNCH_FILES} == set(SCENARIOS)
+    assert {path.name.removesuffix('.launch.py') for path in LAUNCH_FILES} == set(DEMO_SCENARIOS)
     for path in LAUNCH_FILES:
         py_compile.compile(str(path), doraise=True)
         name = path.name.removesuffix('.launch.py')
@@ -137,7 +137,7 @@ def test_launch_arguments(fake_launch, path):
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
 @pytest.mark.parametrize('mode', ['realtime', 'lockstep'])
 def test_nodes_use_existing_executables_files_and_parameters(fake_launch, path, mode):
-    scenario = SCENARIOS[path.name.removesuffix('.launch.py')]
+    scenario = DEMO_SCENARIOS[path.name.removesuffix('.launch.py')]
     nodes, _ = expand(path, mode=mode)
     assert list(nodes) == ['recorder', 'trajectory', 'controller', 'simulator']
     scripts = console_scripts()
@@ -228,10 +228,10 @@ def test_a_failed_trajectory_ends_the_launch(fake_launch):
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('scenario', list(SCENARIOS))
+@pytest.mark.parametrize('scenario', list(DEMO_SCENARIOS))
 @pytest.mark.parametrize('mode', ['realtime', 'lockstep'])
 def test_the_real_nodes_accept_the_parameters(rclpy_context, tmp_path, scenario, mode):
-    overrides = node_parameters(SCENARIOS[scenario], mode,
+    overrides = node_parameters(DEMO_SCENARIOS[scenario], mode,
                                 realtime=RealtimeSettings.for_priority(20), duration=12.0)
     overrides['recorder']['output'] = str(tmp_path / 'bag')
     for name, cls in NODE_CLASSES.items():
@@ -250,9 +250,9 @@ def test_the_real_nodes_accept_the_parameters(rclpy_context, tmp_path, scenario,
 
 def test_node_parameters_refuse_bad_input():
     with pytest.raises(ValueError, match='mode must be one of realtime, lockstep'):
-        node_parameters(SCENARIOS['arm_pd'], 'fast')
+        node_parameters(DEMO_SCENARIOS['arm_pd'], 'fast')
     with pytest.raises(ValueError, match='duration must be positive'):
-        node_parameters(SCENARIOS['arm_pd'], 'lockstep', duration=0.0)
+        node_parameters(DEMO_SCENARIOS['arm_pd'], 'lockstep', duration=0.0)
     assert RealtimeSettings.for_priority(0) == RealtimeSettings(0, launch_common.BUSY_WAIT_NORMAL)
 
 
@@ -267,7 +267,7 @@ def test_colcon_installs_launch_and_config_where_ros2_launch_looks(colcon_instal
     share = prefix / 'share' / PACKAGE
     # ros2 launch <package> <file> opens <share>/launch/<file> (any depth below share works,
     # launch/ is the convention); the launch files read <share>/config/<node>.yaml.
-    for name in SCENARIOS:
+    for name in DEMO_SCENARIOS:
         assert (share / 'launch' / f'{name}.launch.py').is_file(), name
     for node in NODE_CLASSES:
         assert (share / 'config' / f'{node}.yaml').is_file(), node
@@ -281,3 +281,12 @@ def test_colcon_installs_launch_and_config_where_ros2_launch_looks(colcon_instal
                          check=True, cwd=tmp_path).stdout.split()
     assert Path(out[0]).is_relative_to(site)  # the installed copy
     assert Path(out[1]) == share / 'config'
+
+
+def test_every_demo_scenario_names_its_headless_twin():
+    from robust_adaptive_control.scenarios import SCENARIOS
+
+    for spec in DEMO_SCENARIOS.values():
+        twin = spec.headless_scenario
+        assert twin is SCENARIOS[spec.headless] and twin.name == spec.headless
+        assert twin.model == spec.model, spec.name

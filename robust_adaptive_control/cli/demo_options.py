@@ -16,11 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from robust_adaptive_control.launch_common import CLOCK_PERIOD
+from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.launch_common import DemoScenario
 from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import REALTIME_PRIORITY
 from robust_adaptive_control.launch_common import RealtimeSettings
-from robust_adaptive_control.launch_common import SCENARIOS
 from robust_adaptive_control.launch_common import SETTLE_TIME
 from robust_adaptive_control.recording.names import stamped_path
 
@@ -100,7 +100,7 @@ class DemoOptions:
     """
     What to run.
 
-    :param scenario: the scenario (:data:`..launch_common.SCENARIOS`).
+    :param scenario: the scenario (:data:`..launch_common.DEMO_SCENARIOS`).
     :param duration: length of the reference (s).
     :param lockstep: one simulation step per command instead of wall-clock deadlines.
     :param composed: all nodes in this process on one executor instead of four processes.
@@ -184,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG, description='Run a scenario with the simulator, controller, trajectory and '
                                'recorder nodes over DDS, stop them when the reference ends, '
                                'and analyse the recorded bag.')
-    parser.add_argument('--scenario', choices=sorted(SCENARIOS), default='arm_cartesian',
+    parser.add_argument('--scenario', choices=sorted(DEMO_SCENARIOS), default='arm_cartesian',
                         help='model and law: arm_cartesian, arm_pd (3-link arm, circle), '
                              'joint_mrac, joint_pd (space joint, sine), arm_failure, '
                              'arm_failure_joint2 (fully actuated arm that loses the actuator '
@@ -240,7 +240,7 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
     """Parse the command line into :class:`DemoOptions` (argparse exits 2 on bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    scenario = SCENARIOS[args.scenario]
+    scenario = DEMO_SCENARIOS[args.scenario]
     if args.duration is not None and not args.duration > 0.0:
         parser.error(f'--duration must be positive (got {args.duration})')
     priority = args.realtime_priority

@@ -1,6 +1,7 @@
 """Law registry: the only place the law and model strings are parsed."""
 
 import pytest
+from robust_adaptive_control.control import registry
 from robust_adaptive_control.control.base import ControlLaw
 from robust_adaptive_control.control.base import StepResult
 from robust_adaptive_control.control.cartesian import CartesianGains
@@ -70,3 +71,10 @@ def test_failover_law_for_a_fully_actuated_arm():
     assert isinstance(law, FailoverLaw) and law.n_commands == 3
     with pytest.raises(ValueError, match="needs the model 'arm'"):
         make_law('failover', 'joint')
+
+
+def test_implied_model_is_the_only_model_of_a_law():
+    assert {law: registry.implied_model(law) for law in registry.LAWS} == {
+        'cartesian': 'arm', 'mrac': 'joint', 'pd': None, 'failover': 'arm'}
+    with pytest.raises(ValueError, match="unknown control law 'lqr'"):
+        registry.implied_model('lqr')

@@ -29,6 +29,18 @@ COMBINATIONS = (('cartesian', 'arm'), ('pd', 'arm'), ('mrac', 'joint'), ('pd', '
                 ('failover', 'arm'))
 
 
+def implied_model(name: str) -> str | None:
+    """
+    Return the model a law runs on when it exists for one model only, else None (``pd``).
+
+    :raises ValueError: for an unknown law name.
+    """
+    if name not in LAWS:
+        raise ValueError(f'unknown control law {name!r}; choose one of {list(LAWS)}')
+    models = [model for law, model in COMBINATIONS if law == name]
+    return models[0] if len(models) == 1 else None
+
+
 def _arm_nominal(config: dict[str, Any]) -> PlanarArmParams:
     nominal = config.pop('nominal', None)
     if nominal is None:

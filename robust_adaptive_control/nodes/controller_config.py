@@ -19,6 +19,8 @@ from robust_adaptive_control.control.cartesian import CartesianGains
 from robust_adaptive_control.control.failover import DetectorSettings
 from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.pd import PdJointGains
+from robust_adaptive_control.control.registry import implied_model
+from robust_adaptive_control.control.registry import LAWS
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.control.timing import TimingSettings
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
@@ -30,11 +32,8 @@ from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NA
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 
 NODE_NAME = 'controller'
-NODE_LAWS = ('cartesian', 'mrac', 'pd', 'failover')
-"""Laws this node runs (``failover`` also reads the applied efforts and the simulator status)."""
-LAW_MODEL = {'cartesian': 'arm', 'mrac': 'joint', 'failover': 'arm'}
 CARTESIAN_LAWS = ('cartesian', 'failover')
-"""Model implied by a law; ``pd`` exists for both and needs ``model`` set."""
+"""The laws with the Cartesian gains (``failover`` also reads the applied efforts)."""
 REFERENCE_NAMES = {'arm': ARM_REFERENCE_NAMES, 'joint': JOINT_REFERENCE_NAMES}
 _NOMINAL = nominal_arm('default')
 
@@ -42,7 +41,7 @@ _NOMINAL = nominal_arm('default')
 TABLE = [
     ParamSpec('law', 'cartesian', 'control law: cartesian | mrac | pd | failover (the Cartesian '
               'law that switches to the underactuated case when an actuator fails; arm, 3 '
-              'links)', read_only=True, constraints='one of cartesian, mrac, pd, failover'),
+              'links)', read_only=True, constraints=f'one of {", ".join(LAWS)}'),
     ParamSpec('model', '', 'plant model: arm | joint; empty: arm for cartesian, joint for mrac '
               '(pd needs it)', read_only=True, constraints="'', arm or joint"),
     ParamSpec('dt', 0.001, 'control period (s): Euler step of the estimates', read_only=True,
@@ -230,14 +229,14 @@ def resolve_model(law: str, model: str) -> str:
 
     :raises ValueError: for ``pd`` without a model.
     """
-    if law not in NODE_LAWS:
-        raise ValueError(f'the controller node runs the laws {", ".join(NODE_LAWS)} (got '
-                         f'{law!r})')
+    if law not in LAWS:
+        raise ValueError(f'the controller node runs the laws {", ".join(LAWS)} (got {law!r})')
     if model:
         return model
-    if law == 'pd':
+    implied = implied_model(law)
+    if implied is None:
         raise ValueError(f'the law {law!r} needs the model: set -p model:=arm or -p model:=joint')
-    return LAW_MODEL[law]
+    return implied
 
 
 def build_law(p: Mapping[str, Any]) -> ControlLaw:

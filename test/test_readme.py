@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import pytest
 from robust_adaptive_control.nodes import param_docs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,3 +40,17 @@ def test_linked_files_exist():
             if target.startswith(('http', '#')) or ' ' in target:
                 continue
             assert (ROOT / target).exists(), f'README links to missing {target}'
+
+
+@pytest.mark.parametrize(('doc', 'nodes'), [
+    ('simulator.md', ('simulator',)), ('controller.md', ('controller',)),
+    ('trajectory.md', ('trajectory',)), ('recording.md', ('recorder', 'replay'))])
+def test_the_node_docs_show_the_generated_parameter_tables(doc, nodes):
+    """Regenerate with `python -m robust_adaptive_control.nodes.param_docs --write docs/<doc>`."""
+    tables = param_docs.node_tables()
+    found = param_docs.blocks((ROOT / 'docs' / doc).read_text())
+    assert set(found) == set(nodes), f'docs/{doc} has parameter blocks for {sorted(found)}'
+    for name in nodes:
+        assert found[name] == param_docs.markdown_table(tables[name]), (
+            f'docs/{doc}: the {name} table differs from the code; regenerate it with '
+            f'`.venv/bin/python -m robust_adaptive_control.nodes.param_docs --write docs/{doc}`')

@@ -1,11 +1,12 @@
 """
 Markdown tables of every node's parameters, generated from the nodes' own parameter tables.
 
-The README's parameter tables sit between ``<!-- params:<node> -->`` and
-``<!-- /params:<node> -->`` markers and are produced by this module, so they cannot drift from the
-code (``test/test_readme.py`` compares them). Regenerate after changing a table::
+The parameter tables of the README and of docs/<node>.md sit between ``<!-- params:<node> -->``
+and ``<!-- /params:<node> -->`` markers and are produced by this module, so they cannot drift from
+the code (``test/test_readme.py`` compares them). Regenerate after changing a table::
 
     .venv/bin/python -m robust_adaptive_control.nodes.param_docs --write README.md
+    .venv/bin/python -m robust_adaptive_control.nodes.param_docs --write docs/simulator.md
 """
 
 from __future__ import annotations

@@ -68,7 +68,8 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('arm.masses', list(arm.masses), 'link masses m_i (kg), each in [0.001, 1e5]',
                   read_only=True),
         ParamSpec('arm.inertias', list(arm.inertias),
-                  'link inertias about their centre of mass I_i (kg m^2), each in [1e-10, 1e8]',
+                  'link inertias about their centre of mass I_i (kg m^2), each in [1e-10, 1e8]; '
+                  'the last passive link needs |1 - kappa| >= 0.05 (docs/theory.md 1.3)',
                   read_only=True),
         ParamSpec('arm.passive_joints', list(arm.passive),
                   'passive (free-swinging, unactuated) joints: a bool mask with one value per '

@@ -32,9 +32,10 @@
     horizon: 1.0                 # (ro) s covered by each window
     publish_rate: 20.0           # (ro) Hz, windows per second on the node clock
     blend_time: 0.5              # s, transition after an accepted change, > 0
-    failure_policy: stop         # stop | shrink | continue: remaining circle unsafe after a failure
-    failure_blend_time: 0.5      # s, stop or shrink transition after a failure, > 0
-    failure_margin: 0.01         # m, clearance of a shrunk circle from the semi-singular region
+    failover:                    # (formerly failure_policy, failure_blend_time, failure_margin)
+      policy: stop               # stop | shrink | continue: remaining circle unsafe after a failure
+      blend_time: 0.5            # s, stop or shrink transition after a failure, > 0
+      margin: 0.01               # m, clearance of a shrunk circle from the semi-singular region
     prefetch_failure_maps: true  # (ro) load the maps of the splits one failure away at start
     frame_id: base_link          # (ro) frame of reference and ~/path markers
     exit_when_done: false        # (ro) exit when the reference has ended (+ settle_time)

@@ -97,14 +97,14 @@ def failure_parameters(joint: str, policy: str = 'stop') -> dict[str, dict[str, 
     applied efforts), the trajectory node re-plans for the split left by the failure.
 
     :param joint: the joint name whose actuator fails (``joint1`` .. ``joint3``).
-    :param policy: the trajectory node's ``failure_policy``.
+    :param policy: the trajectory node's ``failover.policy``.
     """
     return {
         'simulator': {'arm.passive_joints': FULLY_ACTUATED, 'failure.joint': joint,
                       'failure.time': FAILURE_TIME},
         'controller': {'arm.passive_joints': FULLY_ACTUATED,
                        'arm.torque_limit': [FAILURE_TORQUE_LIMIT] * 3},
-        'trajectory': {'arm.passive_joints': FULLY_ACTUATED, 'failure_policy': policy},
+        'trajectory': {'arm.passive_joints': FULLY_ACTUATED, 'failover.policy': policy},
     }
 
 

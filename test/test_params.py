@@ -229,3 +229,61 @@ def test_main_keeps_or_restores_the_signal_handlers():
         params._STOP.clear()  # the later tests' nodes run while running() is True
         for sig, handler in before.items():
             signal.signal(sig, handler)
+
+
+RENAMED = [
+    ParamSpec('margin', 0.01, 'clearance (m)', range=(0.0, 1.0), renamed_from='old_margin'),
+    ParamSpec('gain', 2.0, 'loop gain (1/s)'),
+]
+
+
+@dataclass(frozen=True)
+class Margin:
+    margin: float
+
+    @classmethod
+    def from_parameters(cls, values):
+        return cls(values['margin'])
+
+
+class RenamedProbe(Node):
+    """A node whose table renamed old_margin to margin."""
+
+    def __init__(self, **kwargs):
+        super().__init__('renamed_probe', **kwargs)
+        self.changes = []
+        self.params = ValidatedParameters(self, RENAMED, Margin.from_parameters,
+                                          lambda config, names: self.changes.append(names))
+
+
+def test_a_former_name_given_at_start_sets_the_renamed_row(make_node, capfd):
+    node = make_node(RenamedProbe, parameter_overrides=[Parameter('old_margin', value=0.2)])
+    assert node.params.config == Margin(0.2)
+    assert node.get_parameter('margin').value == 0.2
+    (desc,) = node.describe_parameters(['old_margin'])  # declared, described as deprecated
+    assert desc.description.startswith('deprecated: use margin')
+    assert "parameter 'old_margin' is deprecated: use 'margin'" in capfd.readouterr().err
+
+
+def test_the_new_name_wins_over_the_former_one(make_node, capfd):
+    node = make_node(RenamedProbe, parameter_overrides=[
+        Parameter('old_margin', value=0.2), Parameter('margin', value=0.3)])
+    assert node.params.config == Margin(0.3)
+    assert "'old_margin' is deprecated and ignored" in capfd.readouterr().err
+
+
+def test_setting_either_name_at_run_time_sets_both(make_node, capfd):
+    node = make_node(RenamedProbe)
+    (result,) = node.set_parameters([Parameter('old_margin', value=0.4)])
+    assert result.successful, result.reason
+    assert node.params.config == Margin(0.4)
+    assert node.get_parameter('margin').value == 0.4
+    assert node.changes == [frozenset({'margin'})]  # one change, not one per name
+    assert "'old_margin' is deprecated: use 'margin' (set as well)" in capfd.readouterr().err
+    (result,) = node.set_parameters([Parameter('margin', value=0.5)])
+    assert result.successful
+    assert node.get_parameter('old_margin').value == 0.5 and node.params.config == Margin(0.5)
+    assert len(node.changes) == 2
+    # The range holds under either name.
+    (result,) = node.set_parameters([Parameter('old_margin', value=2.0)])
+    assert not result.successful and node.params.config == Margin(0.5)

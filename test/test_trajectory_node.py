@@ -566,7 +566,7 @@ def test_joint2_failure_brakes_and_the_reference_comes_to_rest(make_node, probe)
     assert 'after joint 2 failed' in status.message and 'braking' in status.message
     probe.wait_log(Log.ERROR, 'after joint 2 failed', 'braking')
     # The failure is at the node's now, 1.0 s: the reference blends to rest at the point of
-    # 1.0 s over failure_blend_time = 0.5 s, and rests there from 1.5 s on.
+    # 1.0 s over failover.blend_time = 0.5 s, and rests there from 1.5 s on.
     point = circle_reference(CircleParams(), 1.0)[0]
     expected = blend(make_circle_reference(CircleParams(), 0.0), hold(point), 1.0, 0.5)
     for now in (1.25, 1.5, 2.0):
@@ -583,7 +583,7 @@ def test_unsafe_circle_after_joint3_failure_shrinks(make_node, probe):
     make_node(TrajectoryNode, parameter_overrides=[
         SIM, START0, ACTUATED, FAST, Parameter('circle.center', value=list(OFFSET.center)),
         Parameter('circle.radius', value=OFFSET.radius),
-        Parameter('failure_policy', value='shrink')])
+        Parameter('failover.policy', value='shrink')])
     probe.advance(2.5)
     probe.report('/simulator/status', 'joint3')
     status = probe.wait_status(failed_joints='joint3', failure_action='shrink')
@@ -619,16 +619,18 @@ def test_malformed_failure_reports_are_logged_and_ignored(make_node, probe):
 
 def test_invalid_failure_parameters_are_refused_with_a_reason(make_node, probe, rclpy_context):
     node = make_node(TrajectoryNode, parameter_overrides=[SIM])
-    result = probe.set(Parameter('failure_policy', value='explode'))
+    result = probe.set(Parameter('failover.policy', value='explode'))
     assert not result.successful
-    assert "failure_policy must be one of ['stop', 'shrink', 'continue'] (got 'explode')" in \
+    assert "failover.policy must be one of ['stop', 'shrink', 'continue'] (got 'explode')" in \
         result.reason
-    result = probe.set(Parameter('failure_blend_time', value=0.0))
-    assert not result.successful and 'failure_blend_time must be positive' in result.reason
-    assert not probe.set(Parameter('failure_margin', value=-0.01)).successful  # range
+    result = probe.set(Parameter('failover.blend_time', value=0.0))
+    assert not result.successful and 'failover.blend_time must be positive' in result.reason
+    assert not probe.set(Parameter('failover.margin', value=-0.01)).successful  # range
     assert not probe.set(Parameter('arm.joint_names', value=['a', 'b', 'c'])).successful  # ro
+    # The former name still works for one release (deprecated): it sets failover.policy too.
     assert probe.set(Parameter('failure_policy', value='shrink')).successful
     assert node.params.config.failure_policy == 'shrink'
+    assert node.get_parameter('failover.policy').value == 'shrink'
     with pytest.raises(ValueError, match='arm.joint_names needs one unique'):
         TrajectoryNode(context=rclpy_context, parameter_overrides=[
             Parameter('arm.joint_names', value=['joint1', 'joint1', 'joint3'])])

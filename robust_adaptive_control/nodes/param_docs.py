@@ -64,8 +64,12 @@ def markdown_table(table: Sequence[ParamSpec]) -> str:
         if row.constraints:
             rng = f'{rng} {row.constraints}'.strip()
         kind = 'no (read-only)' if row.read_only else 'yes'
+        meaning = row.description
+        if row.renamed_from:
+            meaning += (f' (formerly `{row.renamed_from}`, still accepted with a deprecation '
+                        'warning until the next release)')
         lines.append(f'| `{row.name}` | `{_cell(_value(row.default))}` | {_cell(rng)} | {kind} | '
-                     f'{_cell(row.description)} |')
+                     f'{_cell(meaning)} |')
     return '\n'.join(lines)
 
 

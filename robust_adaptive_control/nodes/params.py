@@ -68,6 +68,9 @@ class ParamSpec:
     :param constraints: free text for ``additional_constraints`` (e.g. the allowed strings).
     :param dynamic_typing: accept any type (the builder then checks it), e.g. a parameter that
         is either a bool mask or a list of joint numbers.
+    :param renamed_from: the parameter's former name, still accepted for one release (from a
+        params file, ``-p`` or ``ros2 param set``) with a deprecation warning; the value goes
+        to this row (:class:`ValidatedParameters`).
     """
 
     name: str
@@ -77,6 +80,7 @@ class ParamSpec:
     range: tuple[float, float] | None = None
     constraints: str = ''
     dynamic_typing: bool = False
+    renamed_from: str = ''
 
     def descriptor(self) -> ParameterDescriptor:
         """Return the ``ParameterDescriptor`` of this row."""
@@ -102,13 +106,46 @@ def plain(value: Any) -> Any:
     return value
 
 
+def deprecated_alias(row: ParamSpec) -> ParamSpec:
+    """Return the row of a renamed parameter's former name (same type, range and rules)."""
+    return ParamSpec(row.renamed_from, row.default, f'deprecated: use {row.name} (the same '
+                     f'parameter; this name goes in the next release). {row.description}',
+                     read_only=row.read_only, range=row.range, constraints=row.constraints,
+                     dynamic_typing=row.dynamic_typing)
+
+
+def _carry_renamed_overrides(node: Node, table: Sequence[ParamSpec]) -> None:
+    """Give a renamed row the value its former name was given (params file, ``-p``); warn."""
+    overrides = getattr(node, '_parameter_overrides', None)
+    if overrides is None:
+        return
+    for row in table:
+        old = overrides.get(row.renamed_from) if row.renamed_from else None
+        if old is None:
+            continue
+        if row.name in overrides:
+            node.get_logger().warning(
+                f"parameter '{row.renamed_from}' is deprecated and ignored: '{row.name}' is "
+                'given too')
+            continue
+        overrides[row.name] = Parameter(row.name, old.type_, old.value)
+        node.get_logger().warning(
+            f"parameter '{row.renamed_from}' is deprecated: use '{row.name}' (the value is "
+            'taken; the old name goes in the next release)')
+
+
 def declare(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
     """
     Declare every row of ``table`` on ``node``; overrides (YAML, CLI, tests) take precedence.
 
+    A renamed row (``renamed_from``) takes the override of its former name, which is declared
+    too (:func:`deprecated_alias`), so that old params files and ``ros2 param set`` keep working.
+
     :return: name -> current value (plain Python, see :func:`plain`).
     """
-    node.declare_parameters('', [(row.name, row.default, row.descriptor()) for row in table])
+    _carry_renamed_overrides(node, table)
+    rows = [*table, *(deprecated_alias(row) for row in table if row.renamed_from)]
+    node.declare_parameters('', [(row.name, row.default, row.descriptor()) for row in rows])
     return read(node, [row.name for row in table])
 
 
@@ -137,8 +174,11 @@ class ValidatedParameters(Generic[ConfigT]):
     def __init__(self, node: Node, table: Sequence[ParamSpec],
                  build: Callable[[Mapping[str, Any]], ConfigT],
                  on_change: Callable[[ConfigT, frozenset[str]], None] | None = None) -> None:
+        self._node = node
         self._build = build
         self._on_change = on_change
+        # Former name -> current name of the renamed rows (docs: ParamSpec.renamed_from).
+        self._renamed = {row.renamed_from: row.name for row in table if row.renamed_from}
         declare(node, [row for row in table if not node.has_parameter(row.name)])
         self.values: dict[str, Any] = read(node, [row.name for row in table])
         self.config: ConfigT = build(self.values)
@@ -146,8 +186,10 @@ class ValidatedParameters(Generic[ConfigT]):
         node.add_post_set_parameters_callback(self._apply)
 
     def _owned(self, parameters: Sequence[Parameter]) -> dict[str, Any]:
-        # Names this table does not own (use_sim_time, another helper's rows) pass through.
-        return {p.name: plain(p.value) for p in parameters if p.name in self.values}
+        # Names this table does not own (use_sim_time, another helper's rows) pass through; a
+        # former name stands for its row.
+        return {self._renamed.get(p.name, p.name): plain(p.value) for p in parameters
+                if p.name in self.values or p.name in self._renamed}
 
     def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
         changed = self._owned(parameters)
@@ -163,10 +205,27 @@ class ValidatedParameters(Generic[ConfigT]):
         changed = self._owned(parameters)
         if not changed:
             return
+        if all(self.values[name] == value for name, value in changed.items()):
+            return  # the mirror of a renamed row (see _mirror_renamed): nothing new
         self.values.update(changed)
         self.config = self._build(self.values)
+        self._mirror_renamed(parameters)
         if self._on_change is not None:
             self._on_change(self.config, frozenset(changed))
+
+    def _mirror_renamed(self, parameters: Sequence[Parameter]) -> None:
+        """Keep a renamed row and its former name equal, whichever was set; warn on the old."""
+        current = {new: old for old, new in self._renamed.items()}
+        for parameter in parameters:
+            old_name = parameter.name if parameter.name in self._renamed else None
+            other = self._renamed.get(parameter.name) or current.get(parameter.name)
+            if other is None:
+                continue
+            if old_name is not None:
+                self._node.get_logger().warning(
+                    f"parameter '{old_name}' is deprecated: use '{other}' (set as well)")
+            if plain(self._node.get_parameter(other).value) != plain(parameter.value):
+                self._node.set_parameters([Parameter(other, value=parameter.value)])
 
 
 def spin_forever(node: Node, executor: Executor, period: float = 0.1) -> None:

@@ -148,15 +148,17 @@ TABLE = (
     ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(_NOMINAL.n)], "planner's arm: "
               'joint names as used in failed_joints of the failure reports, one unique name '
               'per link, in joint order', read_only=True),
-    ParamSpec('failure_policy', 'stop', 'what to stream when the remaining circle is not '
+    ParamSpec('failover.policy', 'stop', 'what to stream when the remaining circle is not '
               "nonsingular for the split left by an actuator failure: 'stop' (come to rest at "
               "the reference point of the failure), 'shrink' (largest safe concentric circle, "
               "else stop) or 'continue' (keep it); a point already unsafe always brakes",
-              constraints='stop | shrink | continue'),
-    ParamSpec('failure_blend_time', DEFAULT_BLEND_TIME, 'length of the stop or shrink '
-              'transition after an actuator failure (s), > 0', range=(0.0, 60.0)),
-    ParamSpec('failure_margin', DEFAULT_MARGIN, 'clearance of a shrunk circle from the '
-              'semi-singular region of the new split (m), >= 0', range=(0.0, 1.0)),
+              constraints='stop | shrink | continue', renamed_from='failure_policy'),
+    ParamSpec('failover.blend_time', DEFAULT_BLEND_TIME, 'length of the stop or shrink '
+              'transition after an actuator failure (s), > 0', range=(0.0, 60.0),
+              renamed_from='failure_blend_time'),
+    ParamSpec('failover.margin', DEFAULT_MARGIN, 'clearance of a shrunk circle from the '
+              'semi-singular region of the new split (m), >= 0', range=(0.0, 1.0),
+              renamed_from='failure_margin'),
     ParamSpec('prefetch_failure_maps', True, 'circle mode: load the singularity maps of the '
               'splits one actuator failure away at start, so that a re-plan never waits for a '
               'map', read_only=True),
@@ -259,13 +261,14 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
     if len(names) != arm.n or any(not name for name in names) or len(set(names)) != arm.n:
         raise ValueError(f'arm.joint_names needs one unique, non-empty name per link ({arm.n}); '
                          f'got {list(names)}')
-    if p['failure_policy'] not in POLICIES:
-        raise ValueError(f"failure_policy must be one of {list(POLICIES)} (got "
-                         f"{p['failure_policy']!r})")
-    if not p['failure_blend_time'] > 0.0:
-        raise ValueError(f"failure_blend_time must be positive (got {p['failure_blend_time']} s)")
-    if not (math.isfinite(p['failure_margin']) and p['failure_margin'] >= 0.0):
-        raise ValueError(f"failure_margin must be zero or positive (got {p['failure_margin']} m)")
+    if p['failover.policy'] not in POLICIES:
+        raise ValueError(f"failover.policy must be one of {list(POLICIES)} (got "
+                         f"{p['failover.policy']!r})")
+    blend, margin = p['failover.blend_time'], p['failover.margin']
+    if not blend > 0.0:
+        raise ValueError(f'failover.blend_time must be positive (got {blend} s)')
+    if not (math.isfinite(margin) and margin >= 0.0):
+        raise ValueError(f'failover.margin must be zero or positive (got {margin} m)')
     circle = CircleParams(center=p['circle.center'], radius=p['circle.radius'],
                           period=p['circle.period'], phase=p['circle.phase'],
                           laps=p['circle.laps'])
@@ -282,8 +285,8 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
         sample_period=p['sample_period'], horizon=p['horizon'], publish_period=publish_period,
         blend_time=p['blend_time'], frame_id=p['frame_id'],
         exit_when_done=p['exit_when_done'], duration=p['duration'],
-        settle_time=p['settle_time'], joint_names=names, failure_policy=p['failure_policy'],
-        failure_blend_time=p['failure_blend_time'], failure_margin=p['failure_margin'],
+        settle_time=p['settle_time'], joint_names=names, failure_policy=p['failover.policy'],
+        failure_blend_time=p['failover.blend_time'], failure_margin=p['failover.margin'],
         prefetch_failure_maps=p['prefetch_failure_maps'])
 
 

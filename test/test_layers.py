@@ -14,7 +14,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / 'robust_adaptive_control'
 # Lowest first. A module may import its own package and any lower layer.
 LAYERS = (
-    ('units',),                  # unit constants
+    ('units', 'settings'),       # unit constants; parameter tables as plain data
     ('dynamics', 'recording'),   # the plant models; bags (pure Python, no rclpy)
     ('planning',),               # paths, singularity maps, reference streams
     ('control',),                # the laws and their timing rules

@@ -12,8 +12,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from robust_adaptive_control.nodes import params
-from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
+from robust_adaptive_control.settings import ParamSpec
 
 TABLE = [
     ParamSpec('gain', 2.0, 'loop gain (1/s), 0.0 .. 10.0', range=(0.0, 10.0)),
@@ -50,7 +50,7 @@ class Probe(Node):
 
 
 def test_descriptor_of_a_float_row():
-    desc = TABLE[0].descriptor()
+    desc = params.descriptor(TABLE[0])
     assert desc.description == 'loop gain (1/s), 0.0 .. 10.0'
     assert not desc.read_only
     (rng,) = desc.floating_point_range
@@ -59,19 +59,19 @@ def test_descriptor_of_a_float_row():
 
 
 def test_descriptor_of_an_integer_and_a_read_only_row():
-    (rng,) = TABLE[3].descriptor().integer_range
+    (rng,) = params.descriptor(TABLE[3]).integer_range
     assert (rng.from_value, rng.to_value) == (1, 9)
-    desc = TABLE[4].descriptor()
+    desc = params.descriptor(TABLE[4])
     assert desc.read_only
     assert desc.additional_constraints == 'one of: pd, mrac'
-    assert ParamSpec('x', [1], 'either', dynamic_typing=True).descriptor().dynamic_typing
+    assert params.descriptor(ParamSpec('x', [1], 'either', dynamic_typing=True)).dynamic_typing
 
 
 def test_a_range_needs_a_number():
     with pytest.raises(TypeError, match='numeric default'):
-        ParamSpec('name', 'text', 'a string', range=(0, 1)).descriptor()
+        ParamSpec('name', 'text', 'a string', range=(0, 1))
     with pytest.raises(TypeError, match='numeric default'):
-        ParamSpec('flag', True, 'a bool', range=(0, 1)).descriptor()
+        ParamSpec('flag', True, 'a bool', range=(0, 1))
 
 
 def test_plain_turns_arrays_into_tuples():

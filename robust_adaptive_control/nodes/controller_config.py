@@ -27,9 +27,9 @@ from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes import scheduling
-from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
+from robust_adaptive_control.settings import ParamSpec
 
 NODE_NAME = 'controller'
 CARTESIAN_LAWS = ('cartesian', 'failover')

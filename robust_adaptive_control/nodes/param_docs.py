@@ -17,7 +17,7 @@ from pathlib import Path
 import re
 import sys
 
-from robust_adaptive_control.nodes.params import ParamSpec
+from robust_adaptive_control.settings import ParamSpec
 
 
 def node_tables() -> dict[str, Sequence[ParamSpec]]:

@@ -1,12 +1,14 @@
 """
 Table-driven ROS parameters and the Jazzy ``main()`` shared by every node of the package.
 
-A node lists its parameters once, as a table of :class:`ParamSpec` rows (name, default,
-description with unit, read-only flag, inclusive range), the hand-written equivalent of a
-generate_parameter_library YAML. :class:`ValidatedParameters` declares the
-table with full descriptors, builds the node's configuration object from the values (the builder
-raises ``ValueError`` with a sentence), refuses any later set that would not build, with that
-sentence as the reason, and hands accepted changes to the node after they are stored.
+A node lists its parameters once, as a table of :class:`..settings.ParamSpec` rows (name,
+default, description with unit, read-only flag, inclusive range): plain data, without ROS
+(:mod:`robust_adaptive_control.settings`), the hand-written equivalent of a
+generate_parameter_library YAML. :func:`descriptor` binds a row to rclpy.
+:class:`ValidatedParameters` declares the table with full descriptors, builds the node's
+configuration object from the values (the builder raises ``ValueError`` with a sentence),
+refuses any later set that would not build, with that sentence as the reason, and hands
+accepted changes to the node after they are stored.
 
 Typical use inside a node's ``__init__``::
 
@@ -27,7 +29,6 @@ import array
 from collections.abc import Callable
 from collections.abc import Mapping
 from collections.abc import Sequence
-from dataclasses import dataclass
 import signal
 import threading
 from typing import Any
@@ -47,56 +48,26 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from robust_adaptive_control.settings import deprecated_alias
+from robust_adaptive_control.settings import ParamSpec
 
 ConfigT = TypeVar('ConfigT')
 NodeT = TypeVar('NodeT', bound=Node)
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """
-    One row of a node's parameter table.
-
-    :param name: parameter name, dotted for groups (``arm.masses``); units never in the name.
-    :param default: default value; its Python type fixes the parameter type (write floats as
-        ``1.0``, arrays as lists of one element type).
-    :param description: meaning, unit and valid values, shown by ``ros2 param describe``.
-    :param read_only: True for structure (model, rate, topics, physical data).
-    :param range: inclusive ``(low, high)`` bounds for a number: an ``IntegerRange`` when the
-        default is an int, a ``FloatingPointRange`` when it is a float; rclpy then refuses
-        values outside before any callback runs.
-    :param constraints: free text for ``additional_constraints`` (e.g. the allowed strings).
-    :param dynamic_typing: accept any type (the builder then checks it), e.g. a parameter that
-        is either a bool mask or a list of joint numbers.
-    :param renamed_from: the parameter's former name, still accepted for one release (from a
-        params file, ``-p`` or ``ros2 param set``) with a deprecation warning; the value goes
-        to this row (:class:`ValidatedParameters`).
-    """
-
-    name: str
-    default: Any
-    description: str
-    read_only: bool = False
-    range: tuple[float, float] | None = None
-    constraints: str = ''
-    dynamic_typing: bool = False
-    renamed_from: str = ''
-
-    def descriptor(self) -> ParameterDescriptor:
-        """Return the ``ParameterDescriptor`` of this row."""
-        desc = ParameterDescriptor(
-            description=self.description, read_only=self.read_only,
-            additional_constraints=self.constraints, dynamic_typing=self.dynamic_typing)
-        if self.range is not None:
-            low, high = self.range
-            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
-                raise TypeError(f'parameter {self.name}: a range needs a numeric default')
-            if isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
-            else:
-                desc.floating_point_range = [
-                    FloatingPointRange(from_value=float(low), to_value=float(high))]
-        return desc
+def descriptor(row: ParamSpec) -> ParameterDescriptor:
+    """Return the rclpy ``ParameterDescriptor`` of a table row (range, read-only, rules)."""
+    desc = ParameterDescriptor(
+        description=row.description, read_only=row.read_only,
+        additional_constraints=row.constraints, dynamic_typing=row.dynamic_typing)
+    if row.range is not None:  # a numeric default (checked by the row itself)
+        low, high = row.range
+        if isinstance(row.default, int):
+            desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+        else:
+            desc.floating_point_range = [
+                FloatingPointRange(from_value=float(low), to_value=float(high))]
+    return desc
 
 
 def plain(value: Any) -> Any:
@@ -104,14 +75,6 @@ def plain(value: Any) -> Any:
     if isinstance(value, (array.array, list, tuple)):
         return tuple(value)
     return value
-
-
-def deprecated_alias(row: ParamSpec) -> ParamSpec:
-    """Return the row of a renamed parameter's former name (same type, range and rules)."""
-    return ParamSpec(row.renamed_from, row.default, f'deprecated: use {row.name} (the same '
-                     f'parameter; this name goes in the next release). {row.description}',
-                     read_only=row.read_only, range=row.range, constraints=row.constraints,
-                     dynamic_typing=row.dynamic_typing)
 
 
 def _carry_renamed_overrides(node: Node, table: Sequence[ParamSpec]) -> None:
@@ -145,7 +108,7 @@ def declare(node: Node, table: Sequence[ParamSpec]) -> dict[str, Any]:
     """
     _carry_renamed_overrides(node, table)
     rows = [*table, *(deprecated_alias(row) for row in table if row.renamed_from)]
-    node.declare_parameters('', [(row.name, row.default, row.descriptor()) for row in rows])
+    node.declare_parameters('', [(row.name, row.default, descriptor(row)) for row in rows])
     return read(node, [row.name for row in table])
 
 

@@ -30,13 +30,13 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from robust_adaptive_control.nodes import params
-from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.recording import schema
 from robust_adaptive_control.recording.bag_writer import BackgroundBagWriter
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.bag_writer import DEFAULT_CHUNK_SIZE
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.recording.names import stamped_path
+from robust_adaptive_control.settings import ParamSpec
 
 # Relative names resolve in the recorder's namespace, as the publishing nodes' names do.
 DEFAULT_TOPICS = [

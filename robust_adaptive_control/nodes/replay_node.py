@@ -28,11 +28,11 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.nodes import params
-from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.recorder_node import message_class
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
 from robust_adaptive_control.recording.errors import BagError
+from robust_adaptive_control.settings import ParamSpec
 from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
 import yaml

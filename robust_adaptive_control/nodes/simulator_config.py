@@ -29,7 +29,7 @@ from robust_adaptive_control.dynamics.plant import ArmPlant
 from robust_adaptive_control.dynamics.plant import JointPlant
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 from robust_adaptive_control.nodes import scheduling
-from robust_adaptive_control.nodes.params import ParamSpec
+from robust_adaptive_control.settings import ParamSpec
 
 MODELS = ('arm', 'joint')
 MODES = ('realtime', 'lockstep')

@@ -45,7 +45,6 @@ from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.conversions import failed_joints_value
 from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
-from robust_adaptive_control.nodes.params import ParamSpec
 from robust_adaptive_control.nodes.params import ValidatedParameters
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.qos import STATUS_QOS
@@ -74,6 +73,7 @@ from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.planning.singularity import check_circle
 from robust_adaptive_control.planning.singularity import SingularityMap
 from robust_adaptive_control.planning.singularity_cache import get_singularity_map
+from robust_adaptive_control.settings import ParamSpec
 from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker

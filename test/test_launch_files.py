@@ -28,16 +28,18 @@ from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import RealtimeSettings
 from robust_adaptive_control.nodes import controller_config
 from robust_adaptive_control.nodes import controller_node
+from robust_adaptive_control.nodes import recorder_config
 from robust_adaptive_control.nodes import recorder_node
 from robust_adaptive_control.nodes import simulator_config
 from robust_adaptive_control.nodes import simulator_node
+from robust_adaptive_control.nodes import trajectory_config
 from robust_adaptive_control.nodes import trajectory_node
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH_FILES = sorted((ROOT / 'launch').glob('*.launch.py'))
 PACKAGE = 'robust_adaptive_control'
 TABLES = {'simulator': simulator_config.parameter_table(), 'controller': controller_config.TABLE,
-          'trajectory': trajectory_node.TABLE, 'recorder': recorder_node.TABLE}
+          'trajectory': trajectory_config.TABLE, 'recorder': recorder_config.TABLE}
 NODE_CLASSES = {'simulator': simulator_node.SimulatorNode,
                 'controller': controller_node.ControllerNode,
                 'trajectory': trajectory_node.TrajectoryNode,

@@ -30,6 +30,7 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
+from robust_adaptive_control.nodes import trajectory_config
 from robust_adaptive_control.nodes import trajectory_node
 from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.conversions import failed_joints_value
@@ -428,7 +429,7 @@ def test_yaml_lists_every_parameter_with_its_default(make_node):
                 flat[f'{prefix}{key}'] = value
 
     walk('', values)
-    table = {row.name: row.default for row in trajectory_node.TABLE}
+    table = {row.name: row.default for row in trajectory_config.TABLE}
     assert sorted(flat) == sorted(table)
     node = make_node(TrajectoryNode, cli_args=['--ros-args', '--params-file', str(CONFIG)])
     for name, default in table.items():

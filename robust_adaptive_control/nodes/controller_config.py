@@ -27,8 +27,8 @@ from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes import scheduling
-from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
-from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
+from robust_adaptive_control.planning.reference_stream import ARM_REFERENCE_NAMES
+from robust_adaptive_control.planning.reference_stream import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.settings import ParamSpec
 
 NODE_NAME = 'controller'

@@ -23,17 +23,17 @@ from robust_adaptive_control.settings import ParamSpec
 def node_tables() -> dict[str, Sequence[ParamSpec]]:
     """Return node name -> parameter table, for every node of the package."""
     from robust_adaptive_control.nodes import controller_config
-    from robust_adaptive_control.nodes import recorder_node
-    from robust_adaptive_control.nodes import replay_node
+    from robust_adaptive_control.nodes import recorder_config
+    from robust_adaptive_control.nodes import replay_config
     from robust_adaptive_control.nodes import simulator_config
-    from robust_adaptive_control.nodes import trajectory_node
+    from robust_adaptive_control.nodes import trajectory_config
 
     return {
         'simulator': simulator_config.parameter_table(),
         'controller': controller_config.TABLE,
-        'trajectory': trajectory_node.TABLE,
-        'recorder': recorder_node.TABLE,
-        'replay': replay_node.TABLE,
+        'trajectory': trajectory_config.TABLE,
+        'recorder': recorder_config.TABLE,
+        'replay': replay_config.TABLE,
     }
 
 

@@ -30,19 +30,13 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes.recorder_config import TABLE
 from robust_adaptive_control.recording import schema
 from robust_adaptive_control.recording.bag_writer import BackgroundBagWriter
 from robust_adaptive_control.recording.bag_writer import BagWriter
-from robust_adaptive_control.recording.bag_writer import DEFAULT_CHUNK_SIZE
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.recording.names import stamped_path
-from robust_adaptive_control.settings import ParamSpec
 
-# Relative names resolve in the recorder's namespace, as the publishing nodes' names do.
-DEFAULT_TOPICS = [
-    'joint_states', 'effort_commands', 'end_effector', 'reference', 'controller/state',
-    'controller/failures', 'trajectory/path', 'simulator/status', 'diagnostics', '/clock',
-    '/parameter_events']
 # Keep-last depth of each subscription: 4 s of a 1 kHz topic wait while the process is starved
 # of CPU (measured: with 100, a loaded machine lost bursts that 1000 kept; with 1000, two test
 # suites running at once lost 365 of 5962 joint_states of a lockstep run).
@@ -53,23 +47,6 @@ SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
 # and after DRAIN_MAX in any case (publishers that never stop).
 DRAIN_IDLE = 0.1  # s
 DRAIN_MAX = 2.0  # s
-
-TABLE = [
-    ParamSpec('topics', DEFAULT_TOPICS,
-              'topics to record; relative names resolve in the node namespace', read_only=True),
-    ParamSpec('output', '', 'bag folder to create (must not exist); empty: '
-              'runs/bag_<YYYY_MM_DD-HH_MM_SS> under the working directory', read_only=True),
-    ParamSpec('compression', 'zstd', 'MCAP chunk compression', read_only=True,
-              constraints='one of none, zstd, lz4'),
-    ParamSpec('chunk_size', DEFAULT_CHUNK_SIZE, 'bytes of messages per MCAP chunk (B)',
-              read_only=True, range=(4096, 1 << 30)),
-    ParamSpec('flush_period', 0.1, 'period of closing the open chunk and flushing it to the OS '
-              '(s): a killed recorder loses at most about this much', read_only=True,
-              range=(0.01, 10.0)),
-    ParamSpec('discovery_period', 0.5, 'period of looking for publishers of the topics not '
-              'subscribed yet (s)', read_only=True, range=(0.05, 60.0)),
-]
-
 
 def message_class(type_name: str) -> type:
     """

@@ -19,16 +19,13 @@ from collections.abc import Sequence
 
 from builtin_interfaces.msg import Duration
 from builtin_interfaces.msg import Time
+from robust_adaptive_control.planning.reference_stream import ARM_REFERENCE_NAMES  # noqa: F401
+from robust_adaptive_control.planning.reference_stream import JOINT_REFERENCE_NAMES  # noqa: F401
 from robust_adaptive_control.planning.reference_stream import Window
 from robust_adaptive_control.recording import cdr
 from robust_adaptive_control.units import NS_PER_S
 from trajectory_msgs.msg import JointTrajectory
 from trajectory_msgs.msg import JointTrajectoryPoint
-
-ARM_REFERENCE_NAMES = ('x', 'y')
-"""``joint_names`` of the Cartesian tip reference (m, m/s, m/s^2 in the arm base frame)."""
-JOINT_REFERENCE_NAMES = ('r',)
-"""``joint_names`` of the MRAC reference input r(t) (rad, rad/s, rad/s^2)."""
 
 
 def _split_ns(ns: int) -> tuple[int, int]:

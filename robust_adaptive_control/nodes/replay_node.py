@@ -29,10 +29,10 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.recorder_node import message_class
+from robust_adaptive_control.nodes.replay_config import TABLE
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
 from robust_adaptive_control.recording.errors import BagError
-from robust_adaptive_control.settings import ParamSpec
 from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
 import yaml
@@ -43,16 +43,6 @@ CLOCK_MIN_STEP_NS = 1_000_000
 PUBLISHER_DEPTH = 100
 SPIN_TIMEOUT = 0.05  # s; the EventsExecutor must never spin without a timeout
 
-TABLE = [
-    ParamSpec('bag', '', 'bag folder or .mcap file to play (required)', read_only=True),
-    ParamSpec('rate', 1.0, 'playback speed factor (1): 2.0 plays twice as fast',
-              read_only=True, range=(0.001, 1000.0)),
-    ParamSpec('start_offset', 0.0, 'skip this much of the bag from its first message (s)',
-              read_only=True, range=(0.0, 1.0e9)),
-    ParamSpec('publish_clock', False, "publish /clock from the bag log time (the bag's own "
-              '/clock is then not played)', read_only=True),
-    ParamSpec('loop', False, 'start again at the end, until stopped', read_only=True),
-]
 # An empty list cannot carry its type, so 'topics' is declared as a typed, unset parameter.
 TOPICS_DESCRIPTOR = ParameterDescriptor(
     description='topics to play (absolute, or relative to /); empty or unset: all',

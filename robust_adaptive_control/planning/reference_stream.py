@@ -27,6 +27,13 @@ Point = tuple[float, ...]
 Sample = tuple[Point, Point, Point]
 
 
+# The reference topic's joint_names (team interface contract).
+ARM_REFERENCE_NAMES = ('x', 'y')
+"""``joint_names`` of the Cartesian tip reference (m, m/s, m/s^2 in the arm base frame)."""
+JOINT_REFERENCE_NAMES = ('r',)
+"""``joint_names`` of the MRAC reference input r(t) (rad, rad/s, rad/s^2)."""
+
+
 class Window(NamedTuple):
     """
     Reference samples at increasing times; unpacks as ``(times, positions, velocities, accs)``.

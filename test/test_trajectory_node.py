@@ -632,7 +632,7 @@ def test_invalid_failure_parameters_are_refused_with_a_reason(make_node, probe, 
     assert probe.set(Parameter('failure_policy', value='shrink')).successful
     assert node.params.config.failure_policy == 'shrink'
     assert node.get_parameter('failover.policy').value == 'shrink'
-    with pytest.raises(ValueError, match='arm.joint_names needs one unique'):
+    with pytest.raises(ValueError, match='arm.joint_names must be non-empty and unique'):
         TrajectoryNode(context=rclpy_context, parameter_overrides=[
             Parameter('arm.joint_names', value=['joint1', 'joint1', 'joint3'])])
 

@@ -24,9 +24,10 @@ from robust_adaptive_control.control.registry import LAWS
 from robust_adaptive_control.control.registry import make_law
 from robust_adaptive_control.control.timing import TimingSettings
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
-from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.nodes import scheduling
+from robust_adaptive_control.nodes.arm_params import arm_from_parameters
+from robust_adaptive_control.nodes.arm_params import arm_rows
 from robust_adaptive_control.planning.reference_stream import ARM_REFERENCE_NAMES
 from robust_adaptive_control.planning.reference_stream import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.settings import ParamSpec
@@ -54,24 +55,10 @@ TABLE = [
               'units of D_a D_a^T), > 0', range=(0.0, 1e6)),
     ParamSpec('singular_torque_limit', 10.0, 'arm laws: torque clip while the singularity '
               'guard is on (N m), > 0', range=(0.0, 1e6)),
-    ParamSpec('arm.joint_names', ['joint1', 'joint2', 'joint3'], 'arm: joint names expected '
-              'in joint_states, in joint order (any order is accepted on the topic)',
-              read_only=True),
     ParamSpec('arm.torque_limit', [50.0, 50.0], 'arm: saturation |tau| <= limit per actuated '
               'joint, in joint order (N m)', constraints='one value > 0 per actuated joint'),
-    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths),
-              'arm: link lengths l_i (m), in [0.001, 100]',
-              read_only=True),
-    ParamSpec('arm.com', list(_NOMINAL.com), 'arm: distances joint i to centre of mass of link '
-              'i, lc_i (m)', read_only=True),
-    ParamSpec('arm.masses', list(_NOMINAL.masses),
-              'arm: nominal link masses mhat_i (kg), in [0.001, 1e5]',
-              read_only=True),
-    ParamSpec('arm.inertias', list(_NOMINAL.inertias), 'arm: nominal link inertias about the '
-              'centre of mass Ihat_i (kg m^2), in [1e-10, 1e8]', read_only=True),
-    ParamSpec('arm.passive_joints', list(_NOMINAL.passive), 'arm: passive (free-swinging, '
-              'unactuated) joints: a bool mask with one value per joint, or a list of 1-based '
-              'joint numbers (as the simulator reads it)', read_only=True, dynamic_typing=True),
+    *arm_rows(_NOMINAL, 'arm: ', 'joint names expected in joint_states, in joint order (any '
+              'order is accepted on the topic)', nominal=True),
     ParamSpec('joint.joint_name', 'joint1', 'joint: the joint name expected in joint_states',
               read_only=True),
     ParamSpec('joint.torque_limit', [10.0], 'joint: saturation |u| <= limit (N m)',
@@ -217,10 +204,7 @@ def check_all_gains(p: Mapping[str, Any]) -> None:
 
 def nominal_from(p: Mapping[str, Any]) -> PlanarArmParams:
     """Build the controller's nominal arm from the ``arm.*`` parameters (the core validates)."""
-    return PlanarArmParams(lengths=_tuple(p['arm.link_lengths']), com=_tuple(p['arm.com']),
-                           masses=_tuple(p['arm.masses']), inertias=_tuple(p['arm.inertias']),
-                           passive=passive_mask(p['arm.passive_joints'],
-                                                len(p['arm.link_lengths'])))
+    return arm_from_parameters(p)
 
 
 def resolve_model(law: str, model: str) -> str:

@@ -23,12 +23,14 @@ from robust_adaptive_control.dynamics.arm3 import Arm3
 from robust_adaptive_control.dynamics.disturbance import PiecewiseConstantDisturbance
 from robust_adaptive_control.dynamics.guard import PlantLimits
 from robust_adaptive_control.dynamics.planar_arm import default_arm
-from robust_adaptive_control.dynamics.planar_arm import passive_mask
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
 from robust_adaptive_control.dynamics.plant import ArmPlant
 from robust_adaptive_control.dynamics.plant import JointPlant
 from robust_adaptive_control.dynamics.space_joint import SpaceJointParams
 from robust_adaptive_control.nodes import scheduling
+from robust_adaptive_control.nodes.arm_params import arm_from_parameters
+from robust_adaptive_control.nodes.arm_params import arm_rows
+from robust_adaptive_control.nodes.arm_params import joint_names_from_parameters
 from robust_adaptive_control.settings import ParamSpec
 
 MODELS = ('arm', 'joint')
@@ -58,29 +60,7 @@ def parameter_table() -> list[ParamSpec]:
                   'plant model: arm (planar arm with passive joints, Shin & Lee) or '
                   'joint (single space-manipulator joint with friction, '
                   'Liu et al.)', read_only=True, constraints='one of: arm, joint'),
-        ParamSpec('arm.link_lengths', list(arm.lengths),
-                  'link lengths l_i (m), each in [0.001, 100]; their number is the number of '
-                  'joints n',
-                  read_only=True),
-        ParamSpec('arm.com', list(arm.com),
-                  'distance from joint i to the centre of mass of link i, along the link (m), '
-                  'in [0, l_i]', read_only=True),
-        ParamSpec('arm.masses', list(arm.masses), 'link masses m_i (kg), each in [0.001, 1e5]',
-                  read_only=True),
-        ParamSpec('arm.inertias', list(arm.inertias),
-                  'link inertias about their centre of mass I_i (kg m^2), each in [1e-10, 1e8]; '
-                  'the last passive link needs |1 - kappa| >= 0.05 (docs/theory.md 1.3)',
-                  read_only=True),
-        ParamSpec('arm.passive_joints', list(arm.passive),
-                  'passive (free-swinging, unactuated) joints: a bool mask with one value per '
-                  'joint, or a list of 1-based joint numbers; at least one joint stays active',
-                  read_only=True, dynamic_typing=True),
-        ParamSpec('arm.friction', [0.0] * n,
-                  'viscous friction per joint (N m s/rad), each in [0, 1e4]; the fastest '
-                  'friction mode times the step must be at most 1 (docs/simulator.md)',
-                  read_only=True),
-        ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(n)],
-                  'JointState names, one per joint, unique', read_only=True),
+        *arm_rows(arm, '', 'JointState names, in joint order', nominal=False, friction=True),
         ParamSpec('arm.effort_limits', [DEFAULT_EFFORT_LIMIT['arm']] * n,
                   'actuator effort limit per joint (N m), each > 0: commands are clamped to '
                   "+-limit (saturation, counted as commands_clamped); a passive joint's value "
@@ -354,12 +334,8 @@ class SimulatorConfig:
 
 def _arm_parts(values: Mapping[str, Any]) -> tuple[PlanarArmParams, tuple[str, ...],
                                                    tuple[float, ...], tuple[float, ...]]:
-    n = len(values['arm.link_lengths'])
-    physics = PlanarArmParams(
-        lengths=values['arm.link_lengths'], com=values['arm.com'], masses=values['arm.masses'],
-        inertias=values['arm.inertias'], passive=passive_mask(values['arm.passive_joints'], n),
-        friction=values['arm.friction'])
-    return (physics, _names(values['arm.joint_names'], n, 'arm.joint_names'),
+    physics = arm_from_parameters(values, friction=True)
+    return (physics, joint_names_from_parameters(values, physics.n),
             tuple(values['arm.initial_positions']), tuple(values['arm.initial_velocities']))
 
 

@@ -14,6 +14,9 @@ from typing import Any
 
 from robust_adaptive_control.dynamics.planar_arm import nominal_arm
 from robust_adaptive_control.dynamics.planar_arm import PlanarArmParams
+from robust_adaptive_control.nodes.arm_params import arm_from_parameters
+from robust_adaptive_control.nodes.arm_params import arm_rows
+from robust_adaptive_control.nodes.arm_params import joint_names_from_parameters
 from robust_adaptive_control.planning import limits as motion_limits
 from robust_adaptive_control.planning.circle import CircleParams
 from robust_adaptive_control.planning.failure_replan import DEFAULT_BLEND_TIME
@@ -66,19 +69,8 @@ TABLE = (
               'acceleration |A| omega^2 of the command (rad/s^2), > 0', range=(1e-6, 1e6)),
     ParamSpec('eps_d', 0.01, 'singularity threshold on |det(D_a D_a^T)| of the planner (SI '
               'units of D_a D_a^T), >= 0', read_only=True, range=(0.0, 1e6)),
-    ParamSpec('arm.link_lengths', list(_NOMINAL.lengths), "planner's arm: link lengths l_i "
-              '(m)', read_only=True),
-    ParamSpec('arm.com', list(_NOMINAL.com), "planner's arm: joint-to-centre-of-mass "
-              'distances lc_i (m)', read_only=True),
-    ParamSpec('arm.masses', list(_NOMINAL.masses), "planner's arm: nominal link masses (kg)",
-              read_only=True),
-    ParamSpec('arm.inertias', list(_NOMINAL.inertias), "planner's arm: nominal link inertias "
-              'about their centre of mass (kg m^2)', read_only=True),
-    ParamSpec('arm.passive_joints', list(_NOMINAL.passive), "planner's arm: true for each "
-              'joint without an actuator by design, in joint order', read_only=True),
-    ParamSpec('arm.joint_names', [f'joint{i + 1}' for i in range(_NOMINAL.n)], "planner's arm: "
-              'joint names as used in failed_joints of the failure reports, one unique name '
-              'per link, in joint order', read_only=True),
+    *arm_rows(_NOMINAL, "planner's arm: ", 'joint names as used in failed_joints of the '
+              'failure reports, in joint order', nominal=True),
     ParamSpec('failover.policy', 'stop', 'what to stream when the remaining circle is not '
               "nonsingular for the split left by an actuator failure: 'stop' (come to rest at "
               "the reference point of the failure), 'shrink' (largest safe concentric circle, "
@@ -185,13 +177,8 @@ def build_config(p: Mapping[str, Any]) -> TrajectoryConfig:
         raise ValueError(
             f"horizon ({p['horizon']} s) must exceed one publish period ({publish_period} s) "
             f"plus one sample period ({p['sample_period']} s), or the stream has gaps")
-    arm = PlanarArmParams(lengths=p['arm.link_lengths'], com=p['arm.com'],
-                          masses=p['arm.masses'], inertias=p['arm.inertias'],
-                          passive=p['arm.passive_joints'])
-    names = tuple(p['arm.joint_names'])
-    if len(names) != arm.n or any(not name for name in names) or len(set(names)) != arm.n:
-        raise ValueError(f'arm.joint_names needs one unique, non-empty name per link ({arm.n}); '
-                         f'got {list(names)}')
+    arm = arm_from_parameters(p)
+    names = joint_names_from_parameters(p, arm.n)
     if p['failover.policy'] not in POLICIES:
         raise ValueError(f"failover.policy must be one of {list(POLICIES)} (got "
                          f"{p['failover.policy']!r})")

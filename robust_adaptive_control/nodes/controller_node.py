@@ -54,6 +54,7 @@ from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
 from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import tag_command
+from robust_adaptive_control.nodes.failure_status import status_change
 from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import running
 from robust_adaptive_control.nodes.params import ValidatedParameters
@@ -446,24 +447,22 @@ class ControllerNode(Node):
             return
         step = _number(values.get('step'))
         t = _number(values.get('sim_time'))
-        changed = False
-        if step is not None and step < self._status_step and (self.law.detector.failed
-                                                              or self._status_failed):
+        change = status_change(frozenset(self._status_failed), frozenset(failed), step,
+                               self._status_step,
+                               bool(self.law.detector.failed or self._status_failed))
+        if change.reset:
             self.get_logger().info('the simulator was reset: every actuator taken as working')
             self.law.clear_failures()
-            self._status_failed = set()
             self._switches = 0
-            changed = True
-        self._status_step = step if step is not None else self._status_step
-        for joint in sorted(self._status_failed - failed):
+        self._status_step = change.step
+        for joint in change.restored:
             self.law.restore_joint(joint)
             self.get_logger().info(f'{self._joint_names[joint]}: actuator restored (simulator '
                                    'status); back to the law of the new split')
-            changed = True
-        for joint in sorted(failed - self._status_failed):
+        for joint in change.failed:
             self.law.report_failure(joint, float('nan') if t is None else t)
         self._status_failed = failed
-        if changed:
+        if change.reset or change.restored:
             self._publish_failures()
 
     # ---- off the hot path -------------------------------------------------------------------

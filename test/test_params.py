@@ -287,3 +287,25 @@ def test_setting_either_name_at_run_time_sets_both(make_node, capfd):
     # The range holds under either name.
     (result,) = node.set_parameters([Parameter('old_margin', value=2.0)])
     assert not result.successful and node.params.config == Margin(0.5)
+
+
+def test_an_accepted_set_builds_the_configuration_once(make_node):
+    built = []
+
+    class Counting(Node):
+        def __init__(self, **kwargs):
+            super().__init__('counting_probe', **kwargs)
+
+            def build(values):
+                built.append(dict(values))
+                return Limits.from_parameters(values)
+
+            self.params = ValidatedParameters(self, TABLE, build)
+
+    node = make_node(Counting)
+    assert len(built) == 1  # at start
+    (result,) = node.set_parameters([Parameter('gain', value=3.0)])
+    assert result.successful and node.params.config.gain == 3.0
+    assert len(built) == 2  # validated once, and that configuration is the one applied
+    (result,) = node.set_parameters([Parameter('high', value=0.5)])  # refused: built, not kept
+    assert not result.successful and len(built) == 3 and node.params.config.high == 3.0

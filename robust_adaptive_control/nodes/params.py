@@ -145,6 +145,7 @@ class ValidatedParameters(Generic[ConfigT]):
         declare(node, [row for row in table if not node.has_parameter(row.name)])
         self.values: dict[str, Any] = read(node, [row.name for row in table])
         self.config: ConfigT = build(self.values)
+        self._validated: tuple[dict[str, Any], ConfigT] | None = None
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
 
@@ -157,11 +158,15 @@ class ValidatedParameters(Generic[ConfigT]):
     def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
         changed = self._owned(parameters)
         if changed:
+            values = {**self.values, **changed}
             try:
-                self._build({**self.values, **changed})
+                config = self._build(values)
             except (ValueError, TypeError) as err:
                 # TypeError too: a value of a dynamically typed row must not crash the service.
                 return SetParametersResult(successful=False, reason=str(err))
+            # Kept for the post-set callback of this same set: the configuration (a control law
+            # for the controller) is built once per accepted set, not twice.
+            self._validated = (values, config)
         return SetParametersResult(successful=True)
 
     def _apply(self, parameters: list[Parameter]) -> None:
@@ -171,7 +176,11 @@ class ValidatedParameters(Generic[ConfigT]):
         if all(self.values[name] == value for name, value in changed.items()):
             return  # the mirror of a renamed row (see _mirror_renamed): nothing new
         self.values.update(changed)
-        self.config = self._build(self.values)
+        validated, self._validated = self._validated, None
+        if validated is not None and validated[0] == self.values:
+            self.config = validated[1]
+        else:
+            self.config = self._build(self.values)
         self._mirror_renamed(parameters)
         if self._on_change is not None:
             self._on_change(self.config, frozenset(changed))

@@ -54,7 +54,7 @@ def _ros() -> dict[str, Any]:
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from rclpy.task import Future
-    from robust_adaptive_control.nodes.controller_node import REFERENCE_QOS
+    from robust_adaptive_control.nodes.qos import REFERENCE_QOS
     from robust_adaptive_control.nodes.qos import STATE_QOS
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray

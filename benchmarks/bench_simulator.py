@@ -131,9 +131,9 @@ def realtime(seconds: float, ros_args: list[str]) -> tuple[np.ndarray, dict[str,
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from robust_adaptive_control.nodes import conversions
-    from robust_adaptive_control.nodes.simulator_node import COMMAND_QOS
-    from robust_adaptive_control.nodes.simulator_node import STATE_QOS
-    from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
+    from robust_adaptive_control.nodes.qos import COMMAND_QOS
+    from robust_adaptive_control.nodes.qos import STATE_QOS
+    from robust_adaptive_control.nodes.qos import STATUS_QOS
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import Trigger

@@ -25,11 +25,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
-from robust_adaptive_control.nodes.recorder_node import DEFAULT_TOPICS
+from robust_adaptive_control.nodes.recorder_config import DEFAULT_TOPICS
+from robust_adaptive_control.nodes.recorder_config import TABLE
 from robust_adaptive_control.nodes.recorder_node import drain
 from robust_adaptive_control.nodes.recorder_node import message_class
 from robust_adaptive_control.nodes.recorder_node import RecorderNode
-from robust_adaptive_control.nodes.recorder_node import TABLE
 from robust_adaptive_control.recording import bag_reader
 from robust_adaptive_control.recording import schema
 from robust_adaptive_control.recording.errors import BagError

@@ -10,8 +10,8 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
+from robust_adaptive_control.nodes.replay_config import TABLE
 from robust_adaptive_control.nodes.replay_node import ReplayNode
-from robust_adaptive_control.nodes.replay_node import TABLE
 from robust_adaptive_control.recording.bag_writer import BagWriter
 from robust_adaptive_control.recording.errors import BagError
 from rosgraph_msgs.msg import Clock

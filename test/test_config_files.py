@@ -105,5 +105,10 @@ def test_config_file_loads_into_its_node(path, make_node, tmp_path, monkeypatch)
             got = current(node, name)
             assert got == plain(value), f'{path.name}: {name} is {got!r}, the file says {value!r}'
     built_in = set(declared(make_node(Node, 'bare_node')))
-    missing = sorted(set(declared(node)) - built_in - set(expected))
+    # A renamed parameter's former name is declared too, for one release: not in the files.
+    names = sorted(set(declared(node)) - built_in)
+    deprecated = {name for name, desc in zip(names, node.describe_parameters(names), strict=True)
+                  if desc.description.startswith('deprecated: use ')}
+    missing = sorted(set(names) - deprecated - set(expected))
     assert not missing, f'{path.name} lacks declared parameters {missing}'
+    assert all(name not in expected for name in deprecated), f'{path.name} uses former names'

@@ -405,6 +405,24 @@ def test_late_commands_pair_with_their_step_by_value(short_arm_run, tmp_path):
     assert_allclose(blind.command[2:], run.command[1:-1], rtol=0, atol=0)
 
 
+def test_tagged_commands_pair_with_the_step_they_name(short_arm_run, tmp_path):
+    # Commands logged 1.5 steps late, without controller/state: the values tell nothing, log
+    # order is one step off, but the answer tag names the step (what our controller writes).
+    run = short_arm_run
+    tagged = bag_log.read_bag_log(write_run_bag(tmp_path / 'tagged', run, controller_state=False,
+                                                latency=lambda k: 1_500_000, tagged=True))
+    assert_allclose(tagged.command, run.command, rtol=0, atol=0)
+    assert tagged.answered.all()
+    # A controller state the recorder lost: the tagged command still shows the step answered
+    # (measured: two test suites at once, one lost of 26015 in a lockstep run).
+    lost = bag_log.read_bag_log(write_run_bag(tmp_path / 'lost', run, tagged=True,
+                                              drop_controller_states=(40,)))
+    assert lost.answered.all() and np.isnan(lost.signals['tau_raw_0'][40])
+    untagged = bag_log.read_bag_log(write_run_bag(tmp_path / 'untagged', run,
+                                                  drop_controller_states=(40,)))
+    assert not untagged.answered[40] and untagged.answered.sum() == untagged.answered.size - 1
+
+
 def test_exact_pairing_skips_saturated_and_ambiguous_values():
     raw = bag_log._Collected()
     names = ('saturated', 'tau_raw_0', 'tau_raw_1')

@@ -102,3 +102,18 @@ def test_diagnostic_array_parser_reads_every_status():
         (0, 'x', 'ok', {'a': '1'}), (2, 'trajectory: reference', 'why', {})]
     assert cdr.parse_diagnostic_array(serialize_message(DiagnosticArray())) == ()
 
+
+
+def test_the_answer_tag_of_a_command_is_read_from_its_layout():
+    from robust_adaptive_control.nodes.conversions import fill_float64_array
+    from robust_adaptive_control.nodes.conversions import float64_array_message
+    from robust_adaptive_control.nodes.conversions import tag_command
+
+    msg = fill_float64_array(float64_array_message(2, tagged=True), (1.5, -2.0))
+    labels, values = cdr.parse_labelled_float64_array(serialize_message(tag_command(msg, 7000)))
+    assert values == (1.5, -2.0) and cdr.answered_stamp(labels) == 7000
+    assert cdr.answered_stamp(cdr.parse_labelled_float64_array(
+        serialize_message(tag_command(msg, None)))[0]) == -1  # a safety zero answers no state
+    untagged = fill_float64_array(float64_array_message(2), (1.5, -2.0))
+    assert cdr.parse_labelled_float64_array(serialize_message(untagged)) == ((), (1.5, -2.0))
+    assert cdr.answered_stamp(('answers_ns:12x',)) == -1 and cdr.answered_stamp(('other',)) == -1

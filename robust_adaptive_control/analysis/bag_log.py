@@ -12,11 +12,12 @@ code. :func:`.bag_metrics.bag_metrics` adds what only a bag has: the loop statis
 
 Alignment rules (per step k, stamp t_k):
 
-- ``command``: the ``effort_commands`` message answering the step: where its values equal the
-  unclipped command that ``controller/state`` logged for exactly one unsaturated step, that
-  step (:func:`exact_command_stamps`); else by log-time order (the newest state received
-  before it). A step without one holds the previous command, as the simulator does (zeros
-  before the first).
+- ``command``: the ``effort_commands`` message answering the step: the step its answer tag
+  names (``answers_ns:<stamp>``, what this package's controller writes); for an untagged
+  command, where its values equal the unclipped command that ``controller/state`` logged for
+  exactly one unsaturated step, that step (:func:`exact_command_stamps`); else by log-time
+  order (the newest state received before it: a recorder that lags can misplace those). A
+  step without one holds the previous command, as the simulator does (zeros before the first).
 - ``signals``: the ``controller/state`` values (``name`` = signal, ``position`` = value) of the
   message stamped t_k; NaN where none was recorded.
 - reference: the ``reference`` windows merged in log order into a
@@ -72,11 +73,13 @@ from robust_adaptive_control.planning.reference_stream import Window
 from robust_adaptive_control.planning.singularity import gram_det_batch
 from robust_adaptive_control.recording.bag_reader import iter_raw
 from robust_adaptive_control.recording.bag_reader import read_index
+from robust_adaptive_control.recording.cdr import answered_stamp
 from robust_adaptive_control.recording.cdr import JointStateParser
 from robust_adaptive_control.recording.cdr import parse_diagnostic_array
 from robust_adaptive_control.recording.cdr import parse_diagnostic_status
 from robust_adaptive_control.recording.cdr import parse_float64_array
 from robust_adaptive_control.recording.cdr import parse_joint_trajectory
+from robust_adaptive_control.recording.cdr import parse_labelled_float64_array
 from robust_adaptive_control.recording.cdr import parse_point_stamped
 from robust_adaptive_control.recording.errors import BagError
 from robust_adaptive_control.units import NS_PER_S
@@ -188,8 +191,10 @@ def _on_state(out: _Collected, log_ns: int, data: bytes) -> None:
 
 
 def _on_command(out: _Collected, log_ns: int, data: bytes) -> None:
+    labels, values = parse_labelled_float64_array(data)
     out.commands.log_ns.append(log_ns)
-    out.commands.rows.append(parse_float64_array(data))
+    out.commands.stamp_ns.append(answered_stamp(labels))
+    out.commands.rows.append(values)
 
 
 def _on_signals(out: _Collected, log_ns: int, data: bytes) -> None:
@@ -261,7 +266,9 @@ def _collect(bag: str | os.PathLike, roles: Mapping[str, str | None]) -> _Collec
             by_topic[topic](out, item.log_time_ns, item.data)
     except (struct.error, UnicodeDecodeError, IndexError) as err:
         raise BagError(f'a {topic} message is malformed ({err})') from err
-    out.command_stamps = exact_command_stamps(out)
+    # The tag names the answered state; without one (another controller), the values do.
+    tagged = np.asarray(out.commands.stamp_ns, dtype=np.int64)
+    out.command_stamps = np.where(tagged >= 0, tagged, exact_command_stamps(out))
     return out
 
 
@@ -304,7 +311,8 @@ class BagLog:
     :param command_known: whether a command was recorded for the step, shape (N,).
     :param signals: controller signals by name, shape (N,) each (NaN where not recorded),
         plus the computed error and model signals.
-    :param answered: whether a ``controller/state`` message was recorded for the step, (N,).
+    :param answered: whether the step was answered: a ``controller/state`` message was
+        recorded for it or a tagged ``effort_commands`` message names it, (N,).
     :param reference_names: ``joint_names`` of the reference (``('x', 'y')`` or ``('r',)``).
     :param reference: reference positions at t_k, shape (N, d) (NaN outside its span).
     :param reference_rate: reference velocities at t_k, shape (N, d).
@@ -643,6 +651,10 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
     q, qd, effort = values[:, 0], values[:, 1], values[:, 2]
     command, known = _commands(raw, stamps, logs, row_stamps, len(layout.active))
     signals, answered = _signals(raw, row_stamps)
+    # Answered: a controller state was recorded for the step, or a tagged command names it (a
+    # recorder that lagged can lose one of the two; the tag alone proves the answer).
+    tagged = np.asarray(raw.commands.stamp_ns, dtype=np.int64)
+    answered = (answered > 0) | np.isin(row_stamps, tagged[tagged >= 0])
     ref_pos, ref_vel, _ = reference_at(raw.buffer, t, layout.dimension)
     loop = _loop(raw, stamps, logs, roles, end_ns)
     real, nominal = layout.real, layout.nominal
@@ -658,7 +670,7 @@ def _build(path: Path, raw: _Collected, layout: _Layout, roles: Mapping[str, str
         path=path, name=bag_name(path), model=layout.model, joint_names=layout.names,
         topics=dict(roles), counts=dict(counts), t=t, stamp_ns=row_stamps, q=q, qd=qd,
         effort=effort, command=command, command_known=known, signals=signals,
-        answered=answered.astype(bool), reference_names=raw.reference_names, reference=ref_pos,
+        answered=answered, reference_names=raw.reference_names, reference=ref_pos,
         reference_rate=ref_vel, p=p, p_d=p_d,
         end_effector_t=np.asarray(ee.stamp_ns, dtype=np.int64) / NS_PER_S,
         end_effector=np.asarray(ee.rows, dtype=float).reshape(-1, 2), active=layout.active,

@@ -16,6 +16,7 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
+from robust_adaptive_control.recording.cdr import ANSWER_PREFIX
 from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -114,8 +115,6 @@ def joint_state_values(msg: JointState) -> tuple[int, tuple[float, ...], tuple[f
             tuple(msg.effort))
 
 
-ANSWER_PREFIX = 'answers_ns:'
-"""Label prefix of the one layout dimension of a tagged command (docs/simulator.md)."""
 NOT_AN_ANSWER = -1
 """What :func:`command_answers` returns for a command that answers no state (a safety zero)."""
 

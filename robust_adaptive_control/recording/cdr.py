@@ -139,6 +139,12 @@ class JointStateParser:
         return stamp, self._names, cdr.float64s(), cdr.float64s(), cdr.float64s()
 
 
+ANSWER_PREFIX = 'answers_ns:'
+"""Label prefix of the one layout dimension of a tagged ``effort_commands`` message: the stamp
+(ns) of the state it answers, or ``none`` (docs/simulator.md, "Effort commands: the answer
+tag"). The controller writes it (:mod:`..nodes.conversions`), the bag analysis reads it."""
+
+
 def parse_float64_array(data: bytes) -> tuple[float, ...]:
     """
     Read the ``data`` of a serialized ``std_msgs/msg/Float64MultiArray`` (layout skipped).
@@ -147,13 +153,37 @@ def parse_float64_array(data: bytes) -> tuple[float, ...]:
     :return: the values.
     :raises struct.error: the data end early.
     """
+    return parse_labelled_float64_array(data)[1]
+
+
+def parse_labelled_float64_array(data: bytes) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """
+    Read a serialized ``std_msgs/msg/Float64MultiArray``: its dimension labels and its data.
+
+    :param data: CDR bytes.
+    :return: ``(labels of layout.dim, values)``.
+    :raises struct.error: the data end early.
+    """
     cdr = CdrReader(data)
+    labels = []
     for _ in range(cdr.uint32()):  # layout.dim[]: label, size, stride
-        cdr.string()
+        labels.append(cdr.string())
         cdr.uint32()
         cdr.uint32()
     cdr.uint32()  # layout.data_offset
-    return cdr.float64s()
+    return tuple(labels), cdr.float64s()
+
+
+def answered_stamp(labels: tuple[str, ...]) -> int:
+    """
+    Return the stamp (ns) a command's tag names, or -1 (untagged, ``none`` or malformed).
+
+    :param labels: the layout labels of the command (:func:`parse_labelled_float64_array`).
+    """
+    if not labels or not labels[0].startswith(ANSWER_PREFIX):
+        return -1
+    text = labels[0][len(ANSWER_PREFIX):]
+    return int(text) if text.isdigit() else -1
 
 
 def parse_joint_trajectory(data: bytes) -> tuple[tuple[str, ...], tuple[list, list, list, list]]:

@@ -15,6 +15,7 @@ from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import fill_joint_state
 from robust_adaptive_control.nodes.conversions import float64_array_message
 from robust_adaptive_control.nodes.conversions import joint_state_message
+from robust_adaptive_control.nodes.conversions import tag_command
 from robust_adaptive_control.nodes.reference_conversions import ARM_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import JOINT_REFERENCE_NAMES
 from robust_adaptive_control.nodes.reference_conversions import window_to_trajectory
@@ -43,7 +44,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
                   drop_controller_states: Collection[int] = (),
                   republish: Collection[int] = (),
                   extra: Mapping[str, tuple[str, Sequence[tuple[int, Any]]]] | None = None,
-                  foreign_states: Mapping[int, tuple[int, float]] | None = None):
+                  foreign_states: Mapping[int, tuple[int, float]] | None = None,
+                  tagged: bool = False):
     """
     Write a headless run as the simulator, controller and trajectory nodes would publish it.
 
@@ -61,6 +63,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
     :param foreign_states: step k -> (stamp ns, value): one more ``joint_states`` message,
         logged just after the state of step k, with every position, velocity and effort equal
         to value (another publisher on the topic).
+    :param tagged: commands carry the answer tag of the state they answer (as this package's
+        controller writes them); False: untagged (another controller).
     :return: the bag folder.
     """
     sc = log.scenario
@@ -68,7 +72,7 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
     dt_ns = round(sc.dt * NS_PER_S)
     names = [f'joint{i + 1}' for i in range(log.q.shape[1])] if arm else ['joint']
     state_msg = joint_state_message(names)
-    command_msg = float64_array_message(log.command.shape[1])
+    command_msg = float64_array_message(log.command.shape[1], tagged=tagged)
     signal_names = list(log.signals)
     signal_values = np.column_stack([log.signals[name] for name in signal_names])
     ref_fn = build_reference(sc)
@@ -118,6 +122,8 @@ def write_run_bag(path, log: RunLog, *, namespace: str = '', controller_state: b
             answer = now + 1 + latency(k) + (100_000 if k in republish else 0)
             if k not in drop_commands:
                 fill_float64_array(command_msg, log.command[k])
+                if tagged:
+                    tag_command(command_msg, k * dt_ns)
                 writer.write(topic['effort_commands'], serialize_message(command_msg), answer)
             if controller_state and k not in drop_controller_states:
                 state = JointState(name=signal_names)

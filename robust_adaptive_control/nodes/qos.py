@@ -21,11 +21,13 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                               reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
-# The simulator's own state publishers keep a deeper history than a subscriber needs: a reliable
+# The state and answer publishers keep a deeper history than a subscriber needs: a reliable
 # keep-last writer discards samples a slow reader has not acknowledged once its history is full,
 # so a recorder that stalls for 30 ms (measured in the demo's lockstep runs on 2 CPUs, 1300
-# steps/s) lost 41 states with depth 10. 1000 states = 1 s at 1 kHz; the memory is ~0.2 MB.
-STATE_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+# steps/s) lost 41 states with depth 10; with depth 1000, two test suites at once on 2 CPUs made
+# it lose 19 consecutive controller answers of a lockstep run. 4000 = the recorder's reader depth
+# (4 s at 1 kHz, 3 s of a lockstep run); the memory is about 1 MB per writer.
+STATE_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.VOLATILE)
 # Depth 1: only the newest command may ever be applied; a backlog is never replayed.
@@ -33,8 +35,9 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 # rclpy's time source subscribes best effort, depth 1: compatible with a reliable writer; the
-# writer keeps 100 for the recorder (1 s at the demo's 100 Hz /clock).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# writer keeps 400 for the recorder (4 s at the demo's 100 Hz /clock; with 100, two test suites
+# at once made a starved recorder lose one /clock message of a lockstep run).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 # Transient local: a late subscriber (ros2 topic echo, the recorder) gets the latest status.

@@ -143,8 +143,7 @@ def describe_failed_band(result: BandResult) -> str:
         return f'{band.quantity} not measured (needs {band.condition})'
     value = format_value(result.value)
     if band.op == 'in':
-        low, high = band.limits
-        return f'{band.quantity} {value} not in [{low:g}, {high:g}]'
+        return f'{band.quantity} {value} not {band.condition}'
     return f'{band.quantity} {value} {_FAILED_OP[band.op]} {band.limits:g}'
 
 

@@ -7,7 +7,7 @@
     Robust adaptive control for manipulators: a Cartesian robust adaptive law for underactuated
     arms with free-swinging passive joints and singularity-free path planning, and a robust
     model-reference adaptive law for a space-manipulator joint with unknown friction. Simulator,
-    controller, trajectory, recorder and replay nodes; MCAP recording and analysis tools.
+    controller, trajectory, recorder, replay and viewer (Foxglove) nodes; MCAP recording and analysis tools.
   </description>
   <maintainer email="maintainers@robust-adaptive-control.invalid">robust_adaptive_control developers</maintainer>
   <license>Apache-2.0</license>
@@ -32,10 +32,14 @@
   <exec_depend>domain_coordinator</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- foxglove-sdk (PyPI): the viewer node's Foxglove WebSocket server -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>
+  <test_depend>python3-websockets</test_depend>
+  <test_depend>python3-protobuf</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

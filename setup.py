@@ -18,7 +18,7 @@ setup(
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML',
-                      'matplotlib', 'ros-domain-coordinator'],
+                      'matplotlib', 'ros-domain-coordinator', 'foxglove-sdk'],
     zip_safe=True,
     maintainer='robust_adaptive_control developers',
     maintainer_email='maintainers@robust-adaptive-control.invalid',
@@ -26,7 +26,7 @@ setup(
                 'joint, with simulator, trajectory planner, recording and analysis for ROS 2.',
     license='Apache-2.0',
     extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'ruff', 'colcon-core',
-                             'colcon-ros']},
+                             'colcon-ros', 'websockets', 'protobuf']},
     entry_points={
         'console_scripts': [
             'simulator = robust_adaptive_control.nodes.simulator_node:main',
@@ -34,6 +34,7 @@ setup(
             'trajectory = robust_adaptive_control.nodes.trajectory_node:main',
             'recorder = robust_adaptive_control.nodes.recorder_node:main',
             'replay = robust_adaptive_control.nodes.replay_node:main',
+            'viewer = robust_adaptive_control.nodes.viewer_node:main',
             'analyze = robust_adaptive_control.cli.analyze:main',
             'reproduce = robust_adaptive_control.cli.reproduce:main',
             'singularity_map = robust_adaptive_control.cli.singularity_map:main',

@@ -36,6 +36,7 @@ REALTIME_PRIORITY = 20  # SCHED_FIFO priority of the simulator loop where permit
 CONTROLLER_PRIORITY_OFFSET = 1
 LOW_PRIORITY_NICE = 10  # added to the recorder and the trajectory node: realtime, no FIFO
 LOW_PRIORITY_NODES = ('recorder', 'trajectory')
+VIEWER = 'viewer'  # the optional fifth node of a demo run (demo --view), started first
 BUSY_WAIT_FIFO = 0.0  # s polled per period under SCHED_FIFO: none, the wake-up is precise
 BUSY_WAIT_NORMAL = 0.0  # s at normal priority: sleep (polling gains nothing on 2 cores)
 
@@ -180,7 +181,7 @@ def niceness(node: str, mode: str, priority: int = 0) -> int:
     Return the niceness added to a node's process (0 for none).
 
     :data:`LOW_PRIORITY_NICE` for the recorder and the trajectory node in realtime without
-    SCHED_FIFO, else 0.
+    SCHED_FIFO and for the viewer in realtime, else 0.
 
     The loop is simulator <-> controller. Without SCHED_FIFO, nice is what orders the processes:
     the recorder and the trajectory node must not take a CPU from the loop. With SCHED_FIFO
@@ -189,14 +190,34 @@ def niceness(node: str, mode: str, priority: int = 0) -> int:
     CPUs with one CPU burner per core, 6 runs each, the simulator overran 19-82 periods per run
     with the recorder and the trajectory node at nice 10 and 5-11 with them at 0 (every band
     held in both; verdict PASS 1/6 against 6/6; docs/simulator.md). In lockstep the loop waits
-    for every node, the recorder included, so nothing is lowered there.
+    for every node, the recorder included, so nothing is lowered there. The viewer (``demo
+    --view``) is lowered in every realtime run: it only draws, and a frame it misses costs
+    nothing.
 
     :param node: node name.
     :param mode: ``realtime`` or ``lockstep``.
     :param priority: the simulator's SCHED_FIFO priority, 0 for the normal scheduler.
     """
-    lowered = mode == 'realtime' and node in LOW_PRIORITY_NODES and priority <= 0
+    lowered = mode == 'realtime' and (node == VIEWER or (node in LOW_PRIORITY_NODES
+                                                         and priority <= 0))
     return LOW_PRIORITY_NICE if lowered else 0
+
+
+def viewer_parameters(scenario: DemoScenario, port: int,
+                      simulator: Mapping[str, Any]) -> dict[str, Any]:
+    """
+    Return the viewer's parameters for a scenario: its plant, port, the simulator's arm data.
+
+    :param port: the WebSocket port (0: any free one).
+    :param simulator: the simulator's parameters of the run (:func:`node_parameters`): the
+        arm data it sets (e.g. another arm) is drawn as it is simulated.
+    """
+    from robust_adaptive_control.nodes.viewer_config import TABLE
+
+    names = {row.name for row in TABLE if row.name.startswith(('arm.', 'joint.'))}
+    out: dict[str, Any] = {'model': scenario.model, 'port': int(port)}
+    out.update({name: value for name, value in simulator.items() if name in names})
+    return out
 
 
 def node_parameters(scenario: DemoScenario, mode: str, *, duration: float | None = None,

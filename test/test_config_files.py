@@ -35,8 +35,14 @@ def _replay_needs_a_bag(tmp_path):
     return [Parameter('bag', value=str(bag))]
 
 
-# Nodes whose file deliberately leaves a required value empty: overrides that make it load.
-REQUIRED = {'replay': _replay_needs_a_bag}
+def _viewer_on_a_free_port(tmp_path):
+    # The file serves on 8765: a free port instead, so the test never meets a running viewer.
+    return [Parameter('port', value=0)]
+
+
+# Nodes whose file deliberately leaves a required value empty (or names a fixed port):
+# overrides that make it load.
+REQUIRED = {'replay': _replay_needs_a_bag, 'viewer': _viewer_on_a_free_port}
 
 
 def node_class(stem):

@@ -18,7 +18,7 @@ LAYERS = (
     ('dynamics', 'recording'),   # the plant models; bags (pure Python, no rclpy)
     ('planning',),               # paths, singularity maps, reference streams
     ('control',),                # the laws and their timing rules
-    ('scenarios',),              # the headless closed-loop runs
+    ('scenarios', 'viewing'),    # the headless closed-loop runs; the live view's scene
     ('analysis', 'nodes'),       # metrics, bands, figures / the rclpy nodes
     ('launch_common',),          # node parameters of the demo and the launch files
     ('domain',),                 # DDS set-up of our processes (finds the discovery profile)

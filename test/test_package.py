@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'robust_adaptive_control'
-EXECUTABLES = ('simulator', 'controller', 'trajectory', 'recorder', 'replay', 'analyze',
+EXECUTABLES = ('simulator', 'controller', 'trajectory', 'recorder', 'replay', 'viewer', 'analyze',
                'reproduce', 'singularity_map', 'recover_bag', 'demo')
 
 

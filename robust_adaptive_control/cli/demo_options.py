@@ -22,7 +22,10 @@ from robust_adaptive_control.launch_common import node_parameters
 from robust_adaptive_control.launch_common import REALTIME_PRIORITY
 from robust_adaptive_control.launch_common import RealtimeSettings
 from robust_adaptive_control.launch_common import SETTLE_TIME
+from robust_adaptive_control.launch_common import VIEWER
+from robust_adaptive_control.launch_common import viewer_parameters
 from robust_adaptive_control.recording.names import stamped_path
+from robust_adaptive_control.viewing.foxglove_scene import DEFAULT_PORT as DEFAULT_VIEW_PORT
 
 PROG = 'demo'
 # Realtime health of the loop, at the plant (the simulator's final counts); docs/demo.md says why.
@@ -113,6 +116,8 @@ class DemoOptions:
     :param stall: the controller stall to inject (``--stall-controller``), None for none.
     :param idle_spin: realtime: keep every CPU awake with a SCHED_IDLE spinner
         (:mod:`.idle_spin`) while the run lasts.
+    :param view_port: serve the live view (the viewer node) on ``ws://127.0.0.1:<port>``
+        (0: any free port); None: no viewer.
     """
 
     scenario: DemoScenario
@@ -127,6 +132,7 @@ class DemoOptions:
     thresholds: Thresholds = Thresholds()
     stall: StallPlan | None = None
     idle_spin: bool = True
+    view_port: int | None = None
 
     @property
     def mode(self) -> str:
@@ -143,6 +149,8 @@ class DemoOptions:
         out = node_parameters(self.scenario, self.mode, duration=self.duration,
                               realtime=self.realtime, clock_period=self.clock_period)
         out['recorder']['output'] = str(self.bag)
+        if self.view_port is not None:
+            out[VIEWER] = viewer_parameters(self.scenario, self.view_port, out['simulator'])
         if self.composed and 'realtime_priority' in out['controller']:
             # One process: the controller would put every thread of it (the executor that
             # also runs the simulator, and the analysis afterwards) under SCHED_FIFO.
@@ -233,6 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
                              'controller process (SIGSTOP) when the simulation time reaches T s, '
                              'let it go on (SIGCONT) D s of wall time later; the run is judged '
                              'on the stall aims instead of the bands and the realtime health')
+    parser.add_argument('--view', action='store_true',
+                        help='serve the run live to Foxglove (the viewer node) on '
+                             'ws://127.0.0.1:PORT (docs/viewing.md)')
+    parser.add_argument('--view-port', type=int, metavar='PORT', default=DEFAULT_VIEW_PORT,
+                        help='port of the live view (default: %(default)s; 0: any free port, '
+                             'logged in viewer.log)')
     return parser
 
 
@@ -281,6 +295,13 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
         if stall.at >= duration + SETTLE_TIME:
             parser.error(f'--stall-controller: T = {stall.at:g} s is not before the end of the '
                          f'run ({duration + SETTLE_TIME:g} s of simulation time)')
+    view_port = None
+    if args.view:
+        if args.composed:
+            parser.error('--view needs the nodes as separate processes (not --composed)')
+        if not 0 <= args.view_port <= 65535:
+            parser.error(f'--view-port must be in 0..65535 (got {args.view_port})')
+        view_port = args.view_port
     output = args.output if args.output is not None else default_output()
     if output.exists():
         parser.error(f'the run folder {output} exists already: choose another --output')
@@ -288,4 +309,4 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
                        lockstep=args.lockstep, composed=args.composed, output=output,
                        figures=not args.no_figures, realtime=realtime, domain_id=domain,
                        clock_period=args.clock_period, thresholds=thresholds, stall=stall,
-                       idle_spin=not args.no_idle_spin)
+                       idle_spin=not args.no_idle_spin, view_port=view_port)

@@ -42,12 +42,14 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from robust_adaptive_control.cli.demo_options import DemoOptions
+from robust_adaptive_control.cli.demo_options import PROG
 from robust_adaptive_control.cli.demo_options import StallPlan
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import LOW_PRIORITY_NICE
 from robust_adaptive_control.launch_common import niceness
 from robust_adaptive_control.launch_common import NODES
+from robust_adaptive_control.launch_common import VIEWER
 from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.recorder_node import RecorderNode
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
@@ -75,6 +77,8 @@ PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a te
 INTERRUPT_GRACE = 2.0
 LOG_TAIL_LINES = 12
 SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
+VIEW_URL = re.compile(r'ws://[^\s]+:\d+')  # the address the viewer logs when it serves
+VIEW_URL_WAIT = 5.0  # s for the viewer's first log line
 # /clock for the monitor: newest only, best effort (compatible with the simulator's reliable
 # writer, which then never waits for this reader's acknowledgements).
 MONITOR_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -603,6 +607,12 @@ class ProcessRun:
     def _start(self) -> bool:
         """Start the nodes in order, each group once the previous one is ready."""
         monitor = self.monitor
+        if VIEWER in self.parameters:
+            self._launch(VIEWER)
+            if not self._wait_until(lambda: monitor.has_node(VIEWER), 'the viewer'):
+                return False
+            print(f'{PROG}: live view on {self._view_url()} (Foxglove: Open connection, '
+                  'Foxglove WebSocket; docs/viewing.md)', file=sys.stderr)
         self._launch('recorder')
         if not self._wait_until(lambda: monitor.has_node('recorder'), 'the recorder'):
             return False
@@ -620,6 +630,17 @@ class ProcessRun:
         self._launch('simulator')
         self._lower_monitor()
         return self._wait_until(lambda: monitor.started, "the simulator's start")
+
+    def _view_url(self) -> str:
+        """Return the viewer's address: the one it logged (port 0 picks one), else the asked."""
+        port = self.parameters[VIEWER]['port']
+        deadline = time.monotonic() + VIEW_URL_WAIT
+        while time.monotonic() < deadline:
+            found = VIEW_URL.search(self.procs[VIEWER].log.read_text(errors='replace'))
+            if found:
+                return found.group(0)
+            time.sleep(POLL_PERIOD / 10.0)
+        return f'ws://127.0.0.1:{port}'
 
     def _wait_until(self, ready: Callable[[], bool], what: str) -> bool:
         deadline = time.monotonic() + START_TIMEOUT
@@ -693,7 +714,7 @@ class ProcessRun:
         """
         if self.result.interrupted:
             self._grace()
-        for group in (('simulator',), ('controller', 'trajectory'), ('recorder',)):
+        for group in (('simulator',), ('controller', 'trajectory'), ('recorder', VIEWER)):
             procs = [self.procs[name] for name in group if name in self.procs]
             for proc in procs:
                 proc.interrupt()

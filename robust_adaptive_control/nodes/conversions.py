@@ -12,6 +12,7 @@ from __future__ import annotations
 import array
 from collections.abc import Sequence
 import math
+from typing import Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -248,3 +249,22 @@ def parse_failed_joints(text: str, joint_names: Sequence[str],
                              'design (arm.passive_joints), so it cannot fail')
         failed.add(joint)
     return frozenset(failed)
+
+
+def marker_lines(msg: Any) -> list[tuple[str, tuple[tuple[float, float], ...],
+                                         tuple[float, float, float, float]]]:
+    """
+    Read the markers of a ``visualization_msgs/MarkerArray`` as plain line strips.
+
+    Works on a message of the installed type or a decoded bag message (same fields).
+
+    :return: ``(ns, points (x, y) in m, (r, g, b, a))`` per marker, in order.
+    """
+    return [(str(m.ns), tuple((float(p.x), float(p.y)) for p in m.points),
+             (float(m.color.r), float(m.color.g), float(m.color.b), float(m.color.a)))
+            for m in msg.markers]
+
+
+def status_values(status: Any) -> dict[str, str]:
+    """Return the key/value pairs of a ``diagnostic_msgs/DiagnosticStatus`` as a dict."""
+    return {str(kv.key): str(kv.value) for kv in status.values}

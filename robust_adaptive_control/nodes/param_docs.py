@@ -27,6 +27,7 @@ def node_tables() -> dict[str, Sequence[ParamSpec]]:
     from robust_adaptive_control.nodes import replay_config
     from robust_adaptive_control.nodes import simulator_config
     from robust_adaptive_control.nodes import trajectory_config
+    from robust_adaptive_control.nodes import viewer_config
 
     return {
         'simulator': simulator_config.parameter_table(),
@@ -34,6 +35,7 @@ def node_tables() -> dict[str, Sequence[ParamSpec]]:
         'trajectory': trajectory_config.TABLE,
         'recorder': recorder_config.TABLE,
         'replay': replay_config.TABLE,
+        'viewer': viewer_config.TABLE,
     }
 
 

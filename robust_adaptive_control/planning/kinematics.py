@@ -1,9 +1,10 @@
 """
-Inverse kinematics of the 3-link planar arm and vectorised forward kinematics.
+Inverse kinematics of the 3-link planar arm and forward kinematics.
 
 Source: docs/theory.md section 1.6 (initial state: IK for a tip point with the passive angle
-given) and 1.2 (tip position). The IK works on plain floats; :func:`forward_kinematics_batch` is
-the numpy version used on joint grids (singularity maps) and as a test oracle.
+given) and 1.2 (tip position). The IK and :func:`joint_positions` (every joint and the tip, for
+drawing the arm) work on plain floats; :func:`forward_kinematics_batch` is the numpy version
+used on joint grids (singularity maps) and as a test oracle.
 """
 
 from __future__ import annotations
@@ -99,6 +100,31 @@ def initial_configuration(params: PlanarArmParams, p0: Sequence[float], q3: floa
     :raises ValueError: as :func:`inverse_kinematics_3link`.
     """
     return inverse_kinematics_3link(params, p0, q3, elbow)
+
+
+def joint_positions(lengths: Sequence[float],
+                    q: Sequence[float]) -> tuple[tuple[float, float], ...]:
+    """
+    Positions of the base, of every joint and of the tip of a planar arm (theory 1.2).
+
+    Point ``i + 1`` is ``sum_(a <= i) l_a e(th_a)`` with ``th_a = q_1 + ... + q_a``: the base is
+    point 0 (the origin), joint ``i + 1`` is point ``i`` and the tip is the last point.
+
+    :param lengths: link lengths l_i (m).
+    :param q: joint angles (rad), one per link.
+    :return: ``n + 1`` points (x, y) (m).
+    :raises ValueError: ``q`` and ``lengths`` differ in length.
+    """
+    if len(q) != len(lengths):
+        raise ValueError(f'{len(q)} joint angles for an arm of {len(lengths)} links')
+    x = y = th = 0.0
+    points = [(0.0, 0.0)]
+    for length, angle in zip(lengths, q, strict=True):
+        th += angle
+        x += length * cos(th)
+        y += length * sin(th)
+        points.append((x, y))
+    return tuple(points)
 
 
 def forward_kinematics_batch(params: PlanarArmParams, q: ArrayLike) -> NDArray[np.float64]:

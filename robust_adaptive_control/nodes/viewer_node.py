@@ -1,0 +1,267 @@
+"""
+Viewer node: the run live in Foxglove, over the Foxglove WebSocket protocol (docs/viewing.md).
+
+At ``rate`` (30 Hz) on the steady clock it takes the newest ``joint_states`` and
+``controller/state`` message, builds a scene frame and a signal record
+(:mod:`robust_adaptive_control.viewing`) and logs them on the view's channels, which a Foxglove
+WebSocket server serves at ``ws://host:port``. It never wakes up for a 1 kHz message: those two
+topics are read by best-effort, depth-1 readers that belong to a second node of this process
+which no executor spins (``<name>_sampler``), and are taken only when a frame is due; DDS keeps
+just the newest sample meanwhile. ``simulator/status`` (1 Hz: failed actuators, loop figures)
+and ``trajectory/path`` (the planned circle and the nonsingular disc, latched) arrive through
+ordinary subscriptions. A malformed message is skipped with a throttled warning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from robust_adaptive_control.nodes import params
+from robust_adaptive_control.nodes.conversions import marker_lines
+from robust_adaptive_control.nodes.conversions import parse_failed_joints
+from robust_adaptive_control.nodes.conversions import status_values
+from robust_adaptive_control.nodes.qos import REFERENCE_QOS
+from robust_adaptive_control.nodes.qos import STATUS_QOS
+from robust_adaptive_control.nodes.viewer_config import build_config
+from robust_adaptive_control.nodes.viewer_config import TABLE
+from robust_adaptive_control.nodes.viewer_config import ViewerConfig
+from robust_adaptive_control.recording.cdr import read_joint_state
+from robust_adaptive_control.units import NS_PER_S
+from robust_adaptive_control.viewing import signals
+from robust_adaptive_control.viewing.foxglove_scene import start_server
+from robust_adaptive_control.viewing.foxglove_scene import ViewChannels
+from robust_adaptive_control.viewing.scene import arm_frame
+from robust_adaptive_control.viewing.scene import joint_frame
+from robust_adaptive_control.viewing.scene import path_from_lines
+from robust_adaptive_control.viewing.scene import PlannedPath
+from robust_adaptive_control.viewing.scene import SceneFrame
+from robust_adaptive_control.viewing.scene import TipTrace
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+NODE_NAME = 'viewer'
+THROTTLE = 10.0  # s between two warnings about the same topic
+# The sampled readers: best effort (a display needs no retransmission, and the loop's reliable
+# writers then hold nothing back for the viewer), depth 1 (only the newest state matters).
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+def _unused(msg: Any) -> None:  # the sampled readers are taken from, never spun
+    raise AssertionError('a sampled reader has no callback')
+
+
+class NewestSample:
+    """
+    A reader of one topic that is read only when asked: :meth:`take` returns the newest message.
+
+    :param node: a node that no executor spins (else the executor would take the messages).
+    :param topic: the fully resolved topic name.
+    """
+
+    def __init__(self, node: Node, msg_type: type, topic: str) -> None:
+        self.topic = topic
+        self._sub = node.create_subscription(msg_type, topic, _unused, SAMPLE_QOS, raw=True)
+
+    def take(self) -> bytes | None:
+        """Return the newest serialized message that arrived since the last call, or None."""
+        newest = None
+        handle = self._sub.handle
+        with handle:
+            while True:
+                got = handle.take_message(self._sub.msg_type, True)
+                if got is None:
+                    return newest
+                newest = got[0]
+
+
+class ViewerNode(Node):
+    """
+    The viewer: samples the run at the display rate and serves it to Foxglove.
+
+    :param kwargs: passed to ``Node`` (tests inject ``context``, ``parameter_overrides``).
+    :raises ValueError: the parameters do not build, or the server cannot bind its address.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.params = params.ValidatedParameters(self, TABLE, build=build_config,
+                                                 on_change=self._reconfigure)
+        config = self.params.config
+        self._config = config
+        self.frames = 0
+        self.skipped = 0
+        self._warned: dict[str, float] = {}
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._trace = TipTrace(config.trace_time)
+        self._state: tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None
+        self._state = None
+        self._controller: dict[str, float] = {}
+        self._status: dict[str, str] = {}
+        self._failed: tuple[int, ...] = ()
+        self._path: PlannedPath | None = None
+        self._sampler = Node(f'{self.get_name()}_sampler', namespace=self.get_namespace(),
+                             context=self.context, use_global_arguments=False,
+                             start_parameter_services=False, enable_rosout=False)
+        self._states = NewestSample(self._sampler, JointState,
+                                    self.resolve_topic_name('joint_states'))
+        self._signals = NewestSample(self._sampler, JointState,
+                                     self.resolve_topic_name('controller/state'))
+        self.create_subscription(DiagnosticStatus, 'simulator/status', self._on_status,
+                                 STATUS_QOS)
+        self.create_subscription(MarkerArray, 'trajectory/path', self._on_path, REFERENCE_QOS)
+        self.view = ViewChannels()
+        try:
+            self.server = start_server(self.view, config.host, config.port)
+        except RuntimeError as err:
+            self._sampler.destroy_node()
+            raise ValueError(f'cannot serve the view on ws://{config.host}:{config.port}: '
+                             f'{params.one_line(err)}') from None
+        self._timer = self.create_timer(1.0 / config.rate, self.publish_frame,
+                                        clock=self._steady)
+        self.get_logger().info(
+            f'Foxglove view of the {config.model} on ws://{config.host}:{self.server.port} '
+            f'at {config.rate:g} Hz (open it in Foxglove: Open connection, Foxglove WebSocket)')
+
+    @property
+    def url(self) -> str:
+        """The WebSocket address a client connects to."""
+        return f'ws://{self._config.host}:{self.server.port}'
+
+    def _reconfigure(self, config: ViewerConfig, changed: frozenset[str]) -> None:
+        self._config = config
+        if 'rate' in changed:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / config.rate, self.publish_frame,
+                                            clock=self._steady)
+        if 'trace_time' in changed:
+            self._trace = TipTrace(config.trace_time)
+
+    def _warn(self, topic: str, text: str) -> None:
+        now = self._steady.now().nanoseconds / NS_PER_S
+        if now - self._warned.get(topic, -THROTTLE) >= THROTTLE:
+            self._warned[topic] = now
+            self.get_logger().warning(f'{topic}: {text} (skipped; repeats muted for '
+                                      f'{THROTTLE:g} s)')
+
+    def _on_status(self, msg: DiagnosticStatus) -> None:
+        values = status_values(msg)
+        self._status = values
+        text = values.get('failed_joints')
+        if text is None or self._config.model != 'arm':
+            return
+        try:
+            self._failed = tuple(sorted(parse_failed_joints(text, self._config.joint_names,
+                                                            self._config.passive)))
+        except ValueError as err:
+            self._warn('simulator/status', str(err))
+
+    def _on_path(self, msg: MarkerArray) -> None:
+        try:
+            self._path = path_from_lines(marker_lines(msg))
+        except (TypeError, ValueError) as err:
+            self._warn('trajectory/path', f'malformed path markers: {err}')
+
+    def _take_state(self) -> None:
+        data = self._states.take()
+        if data is None:
+            return
+        try:
+            sec, nanosec, names, q, qd, effort = read_joint_state(data, with_effort=True)
+        except ValueError as err:
+            self.skipped += 1
+            self._warn('joint_states', str(err))
+            return
+        order = self._config.joint_names
+        if tuple(names) != order:
+            try:
+                index = [names.index(name) for name in order]
+                q = tuple(q[i] for i in index)
+                qd = tuple(qd[i] for i in index) if len(qd) == len(names) else ()
+                effort = tuple(effort[i] for i in index) if len(effort) == len(names) else ()
+            except (ValueError, IndexError):
+                self.skipped += 1
+                self._warn('joint_states', f'names {list(names)} do not hold the joints drawn '
+                                           f'{list(order)}, or positions are missing')
+                return
+        if len(q) != len(order):
+            self.skipped += 1
+            self._warn('joint_states', f'{len(q)} positions for the joints {list(order)}')
+            return
+        self._state = (sec * NS_PER_S + nanosec, q, qd, effort)
+
+    def _take_signals(self) -> None:
+        data = self._signals.take()
+        if data is None:
+            return
+        try:
+            _, _, names, values, _, _ = read_joint_state(data, with_effort=False)
+        except ValueError as err:
+            self._warn('controller/state', str(err))
+            return
+        self._controller = dict(zip(names, values, strict=False))
+
+    def frame(self) -> tuple[SceneFrame, dict[str, Any]] | None:
+        """Take the newest messages and build the frame and record; None before a state."""
+        self._take_state()
+        self._take_signals()
+        if self._state is None:
+            return None
+        stamp, q, qd, effort = self._state
+        config, controller = self._config, self._controller
+        t = stamp / NS_PER_S
+        if config.model == 'joint':
+            frame = joint_frame(stamp, q[0], config.joint_names[0], controller.get('thm'))
+            record = signals.joint_record(t, config.joint_names[0], q[0],
+                                          effort[0] if effort else float('nan'), controller,
+                                          self._status)
+            return frame, record
+        frame = arm_frame(stamp, config.lengths, q, config.joint_names, config.passive,
+                          failed=self._failed, target=signals.target_of(controller),
+                          path=self._path)
+        self._trace.add(stamp, frame.tip)
+        frame = replace(frame, trace=self._trace.points())
+        record = signals.arm_record(t, config.joint_names, config.passive, q, qd, effort,
+                                    controller, self._status)
+        return frame, record
+
+    def publish_frame(self) -> None:
+        """Send one frame to every connected client (the timer's work)."""
+        try:
+            built = self.frame()
+        except ValueError as err:  # a non-finite angle: nothing to draw this time
+            self.skipped += 1
+            self._warn('joint_states', str(err))
+            return
+        if built is not None:
+            self.view.log(*built)
+            self.frames += 1
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(f'final counts: frames {self.frames}, skipped {self.skipped}')
+        self.server.stop()
+        self.view.close()
+        self._sampler.destroy_node()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the viewer until Ctrl-C or SIGTERM."""
+    return params.main(ViewerNode, args, executor_factory=EventsExecutor,
+                       restore_signals=False)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

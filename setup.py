@@ -16,6 +16,7 @@ setup(
         (os.path.join('share', package_name, 'config'),
          glob('config/*.yaml') + glob('config/*.xml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
+        (os.path.join('share', package_name, 'foxglove'), glob('foxglove/*.json')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML',
                       'matplotlib', 'ros-domain-coordinator', 'foxglove-sdk'],
@@ -40,6 +41,7 @@ setup(
             'singularity_map = robust_adaptive_control.cli.singularity_map:main',
             'recover_bag = robust_adaptive_control.cli.recover_bag:main',
             'demo = robust_adaptive_control.cli.demo:main',
+            'view_bag = robust_adaptive_control.cli.view_bag:main',
         ],
     },
 )

@@ -8,7 +8,7 @@ from robust_adaptive_control.settings import deprecated_alias
 from robust_adaptive_control.settings import ParamSpec
 
 CONFIG_MODULES = ('simulator_config', 'controller_config', 'trajectory_config',
-                  'recorder_config', 'replay_config', 'param_docs')
+                  'recorder_config', 'replay_config', 'viewer_config', 'param_docs')
 
 
 def test_a_row_with_a_range_needs_a_numeric_default():
@@ -35,7 +35,7 @@ def test_every_parameter_table_loads_without_ros():
             + 'from robust_adaptive_control.nodes import param_docs\n'
             'tables = param_docs.node_tables()\n'
             "assert set(tables) == {'simulator', 'controller', 'trajectory', 'recorder', "
-            "'replay'}, tables\n"
+            "'replay', 'viewer'}, set(tables)\n"
             "ros = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rcl_interfaces')"
             " or m.split('.')[0].endswith('_msgs'))\n"
             'print(ros)\n')

@@ -35,8 +35,8 @@ from robust_adaptive_control.nodes import trajectory_node
 from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.conversions import failed_joints_value
 from robust_adaptive_control.nodes.conversions import fill_clock
-from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
+from robust_adaptive_control.nodes.failure_status import parse_failed_joints
 from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.reference_conversions import trajectory_to_window
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode

@@ -49,11 +49,11 @@ from robust_adaptive_control.nodes.controller_config import ControllerSetup
 from robust_adaptive_control.nodes.controller_config import NODE_NAME
 from robust_adaptive_control.nodes.controller_config import REFERENCE_NAMES
 from robust_adaptive_control.nodes.controller_config import TABLE
-from robust_adaptive_control.nodes.conversions import FAILED_JOINTS_KEY
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
-from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import tag_command
+from robust_adaptive_control.nodes.failure_status import FAILED_JOINTS_KEY
+from robust_adaptive_control.nodes.failure_status import parse_failed_joints
 from robust_adaptive_control.nodes.failure_status import status_change
 from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import running

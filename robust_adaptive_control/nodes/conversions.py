@@ -17,6 +17,7 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
+from robust_adaptive_control.nodes.failure_status import FAILED_JOINTS_KEY
 from robust_adaptive_control.recording.cdr import ANSWER_PREFIX
 from robust_adaptive_control.units import NS_PER_S
 from rosgraph_msgs.msg import Clock
@@ -218,51 +219,9 @@ def point_stamped_values(msg: PointStamped) -> tuple[int, float, float, float]:
 
 # ---- actuator failure reports (simulator ~/status, controller ~/failures) -----------------
 
-FAILED_JOINTS_KEY = 'failed_joints'
-"""KeyValue key of the failed joints (comma-separated names) in a DiagnosticStatus report."""
-
-
 def failed_joints_value(status: DiagnosticStatus) -> str | None:
     """Return the ``failed_joints`` value of a failure report, or None if it has no such key."""
     return next((kv.value for kv in status.values if kv.key == FAILED_JOINTS_KEY), None)
-
-
-def parse_failed_joints(text: str, joint_names: Sequence[str],
-                        passive: Sequence[bool]) -> frozenset[int]:
-    """
-    Parse a ``failed_joints`` value: comma-separated joint names, ``''`` for none.
-
-    :param text: the value, e.g. ``'joint3'`` or ``'joint2,joint3'``.
-    :param joint_names: the arm's joint names, in joint order.
-    :param passive: the design split (True: no actuator by design).
-    :return: the 0-based indices of the failed joints.
-    :raises ValueError: naming an unknown joint, or one that has no actuator by design.
-    """
-    failed = set()
-    for name in (part.strip() for part in text.split(',')) if text.strip() else ():
-        if name not in joint_names:
-            raise ValueError(f'failed_joints {text!r} names an unknown joint {name!r} '
-                             f'(arm.joint_names: {list(joint_names)})')
-        joint = joint_names.index(name)
-        if passive[joint]:
-            raise ValueError(f'failed_joints {text!r} names {name}, which has no actuator by '
-                             'design (arm.passive_joints), so it cannot fail')
-        failed.add(joint)
-    return frozenset(failed)
-
-
-def marker_lines(msg: Any) -> list[tuple[str, tuple[tuple[float, float], ...],
-                                         tuple[float, float, float, float]]]:
-    """
-    Read the markers of a ``visualization_msgs/MarkerArray`` as plain line strips.
-
-    Works on a message of the installed type or a decoded bag message (same fields).
-
-    :return: ``(ns, points (x, y) in m, (r, g, b, a))`` per marker, in order.
-    """
-    return [(str(m.ns), tuple((float(p.x), float(p.y)) for p in m.points),
-             (float(m.color.r), float(m.color.g), float(m.color.b), float(m.color.a)))
-            for m in msg.markers]
 
 
 def status_values(status: Any) -> dict[str, str]:

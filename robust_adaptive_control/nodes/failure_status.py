@@ -9,6 +9,7 @@ failed. :func:`status_change` says which; the controller node applies it to its 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 
@@ -44,3 +45,31 @@ def status_change(known: frozenset[int], reported: frozenset[int], step: float |
     base = frozenset() if reset else known
     return StatusChange(reset, tuple(sorted(base - reported)), tuple(sorted(reported - base)),
                         last_step if step is None else step)
+
+
+FAILED_JOINTS_KEY = 'failed_joints'
+"""KeyValue key of the failed joints (comma-separated names) in a DiagnosticStatus report."""
+
+
+def parse_failed_joints(text: str, joint_names: Sequence[str],
+                        passive: Sequence[bool]) -> frozenset[int]:
+    """
+    Parse a ``failed_joints`` value: comma-separated joint names, ``''`` for none.
+
+    :param text: the value, e.g. ``'joint3'`` or ``'joint2,joint3'``.
+    :param joint_names: the arm's joint names, in joint order.
+    :param passive: the design split (True: no actuator by design).
+    :return: the 0-based indices of the failed joints.
+    :raises ValueError: naming an unknown joint, or one that has no actuator by design.
+    """
+    failed = set()
+    for name in (part.strip() for part in text.split(',')) if text.strip() else ():
+        if name not in joint_names:
+            raise ValueError(f'failed_joints {text!r} names an unknown joint {name!r} '
+                             f'(arm.joint_names: {list(joint_names)})')
+        joint = joint_names.index(name)
+        if passive[joint]:
+            raise ValueError(f'failed_joints {text!r} names {name}, which has no actuator by '
+                             'design (arm.passive_joints), so it cannot fail')
+        failed.add(joint)
+    return frozenset(failed)

@@ -39,8 +39,8 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.nodes import params
 from robust_adaptive_control.nodes.conversions import failed_joints_value
-from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import seconds_to_ns
+from robust_adaptive_control.nodes.failure_status import parse_failed_joints
 from robust_adaptive_control.nodes.params import ValidatedParameters
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.qos import STATUS_QOS

@@ -7,15 +7,17 @@ At ``rate`` (30 Hz) on the steady clock it takes the newest ``joint_states`` and
 WebSocket server serves at ``ws://host:port``. It never wakes up for a 1 kHz message: those two
 topics are read by best-effort, depth-1 readers that belong to a second node of this process
 which no executor spins (``<name>_sampler``), and are taken only when a frame is due; DDS keeps
-just the newest sample meanwhile. ``simulator/status`` (1 Hz: failed actuators, loop figures)
+just the newest sample meanwhile. What is drawn is built by
+:class:`robust_adaptive_control.viewing.view_builder.ViewBuilder` (``view_bag`` uses the same
+on a bag). ``simulator/status`` (1 Hz: failed actuators, loop figures)
 and ``trajectory/path`` (the planned circle and the nonsingular disc, latched) arrive through
 ordinary subscriptions. A malformed message is skipped with a throttled warning.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 import sys
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -28,9 +30,8 @@ from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from robust_adaptive_control.nodes import params
-from robust_adaptive_control.nodes.conversions import marker_lines
-from robust_adaptive_control.nodes.conversions import parse_failed_joints
 from robust_adaptive_control.nodes.conversions import status_values
+from robust_adaptive_control.nodes.failure_status import parse_failed_joints
 from robust_adaptive_control.nodes.qos import REFERENCE_QOS
 from robust_adaptive_control.nodes.qos import STATUS_QOS
 from robust_adaptive_control.nodes.viewer_config import build_config
@@ -38,15 +39,11 @@ from robust_adaptive_control.nodes.viewer_config import TABLE
 from robust_adaptive_control.nodes.viewer_config import ViewerConfig
 from robust_adaptive_control.recording.cdr import read_joint_state
 from robust_adaptive_control.units import NS_PER_S
-from robust_adaptive_control.viewing import signals
 from robust_adaptive_control.viewing.foxglove_scene import start_server
 from robust_adaptive_control.viewing.foxglove_scene import ViewChannels
-from robust_adaptive_control.viewing.scene import arm_frame
-from robust_adaptive_control.viewing.scene import joint_frame
-from robust_adaptive_control.viewing.scene import path_from_lines
-from robust_adaptive_control.viewing.scene import PlannedPath
-from robust_adaptive_control.viewing.scene import SceneFrame
-from robust_adaptive_control.viewing.scene import TipTrace
+from robust_adaptive_control.viewing.scene import marker_lines
+from robust_adaptive_control.viewing.view_builder import ViewBuilder
+from robust_adaptive_control.viewing.view_builder import ViewSetup
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -103,15 +100,12 @@ class ViewerNode(Node):
         self._config = config
         self.frames = 0
         self.skipped = 0
+        self._started = (time.monotonic(), time.process_time())
         self._warned: dict[str, float] = {}
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._trace = TipTrace(config.trace_time)
-        self._state: tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None
-        self._state = None
-        self._controller: dict[str, float] = {}
-        self._status: dict[str, str] = {}
-        self._failed: tuple[int, ...] = ()
-        self._path: PlannedPath | None = None
+        self.builder = ViewBuilder(ViewSetup(
+            model=config.model, lengths=config.lengths, passive=config.passive,
+            joint_names=config.joint_names, trace_time=config.trace_time))
         self._sampler = Node(f'{self.get_name()}_sampler', namespace=self.get_namespace(),
                              context=self.context, use_global_arguments=False,
                              start_parameter_services=False, enable_rosout=False)
@@ -147,7 +141,7 @@ class ViewerNode(Node):
             self._timer = self.create_timer(1.0 / config.rate, self.publish_frame,
                                             clock=self._steady)
         if 'trace_time' in changed:
-            self._trace = TipTrace(config.trace_time)
+            self.builder.set_trace_time(config.trace_time)
 
     def _warn(self, topic: str, text: str) -> None:
         now = self._steady.now().nanoseconds / NS_PER_S
@@ -158,89 +152,46 @@ class ViewerNode(Node):
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         values = status_values(msg)
-        self._status = values
+        failed = None
         text = values.get('failed_joints')
-        if text is None or self._config.model != 'arm':
-            return
-        try:
-            self._failed = tuple(sorted(parse_failed_joints(text, self._config.joint_names,
-                                                            self._config.passive)))
-        except ValueError as err:
-            self._warn('simulator/status', str(err))
+        if text is not None and self._config.model == 'arm':
+            try:
+                failed = parse_failed_joints(text, self._config.joint_names,
+                                             self._config.passive)
+            except ValueError as err:
+                self._warn('simulator/status', str(err))
+        self.builder.on_status(values, failed)
 
     def _on_path(self, msg: MarkerArray) -> None:
         try:
-            self._path = path_from_lines(marker_lines(msg))
+            self.builder.on_path(marker_lines(msg))
         except (TypeError, ValueError) as err:
             self._warn('trajectory/path', f'malformed path markers: {err}')
 
-    def _take_state(self) -> None:
+    def _take(self) -> None:
+        """Give the builder the newest state and controller signals, if any came."""
         data = self._states.take()
-        if data is None:
-            return
-        try:
-            sec, nanosec, names, q, qd, effort = read_joint_state(data, with_effort=True)
-        except ValueError as err:
-            self.skipped += 1
-            self._warn('joint_states', str(err))
-            return
-        order = self._config.joint_names
-        if tuple(names) != order:
+        if data is not None:
             try:
-                index = [names.index(name) for name in order]
-                q = tuple(q[i] for i in index)
-                qd = tuple(qd[i] for i in index) if len(qd) == len(names) else ()
-                effort = tuple(effort[i] for i in index) if len(effort) == len(names) else ()
-            except (ValueError, IndexError):
+                sec, nanosec, names, q, qd, effort = read_joint_state(data, with_effort=True)
+                self.builder.on_state(sec * NS_PER_S + nanosec, names, q, qd, effort)
+            except ValueError as err:
                 self.skipped += 1
-                self._warn('joint_states', f'names {list(names)} do not hold the joints drawn '
-                                           f'{list(order)}, or positions are missing')
-                return
-        if len(q) != len(order):
-            self.skipped += 1
-            self._warn('joint_states', f'{len(q)} positions for the joints {list(order)}')
-            return
-        self._state = (sec * NS_PER_S + nanosec, q, qd, effort)
-
-    def _take_signals(self) -> None:
+                self._warn('joint_states', str(err))
         data = self._signals.take()
-        if data is None:
-            return
-        try:
-            _, _, names, values, _, _ = read_joint_state(data, with_effort=False)
-        except ValueError as err:
-            self._warn('controller/state', str(err))
-            return
-        self._controller = dict(zip(names, values, strict=False))
-
-    def frame(self) -> tuple[SceneFrame, dict[str, Any]] | None:
-        """Take the newest messages and build the frame and record; None before a state."""
-        self._take_state()
-        self._take_signals()
-        if self._state is None:
-            return None
-        stamp, q, qd, effort = self._state
-        config, controller = self._config, self._controller
-        t = stamp / NS_PER_S
-        if config.model == 'joint':
-            frame = joint_frame(stamp, q[0], config.joint_names[0], controller.get('thm'))
-            record = signals.joint_record(t, config.joint_names[0], q[0],
-                                          effort[0] if effort else float('nan'), controller,
-                                          self._status)
-            return frame, record
-        frame = arm_frame(stamp, config.lengths, q, config.joint_names, config.passive,
-                          failed=self._failed, target=signals.target_of(controller),
-                          path=self._path)
-        self._trace.add(stamp, frame.tip)
-        frame = replace(frame, trace=self._trace.points())
-        record = signals.arm_record(t, config.joint_names, config.passive, q, qd, effort,
-                                    controller, self._status)
-        return frame, record
+        if data is not None:
+            try:
+                _, _, names, values, _, _ = read_joint_state(data, with_effort=False)
+            except ValueError as err:
+                self._warn('controller/state', str(err))
+            else:
+                self.builder.on_signals(names, values)
 
     def publish_frame(self) -> None:
         """Send one frame to every connected client (the timer's work)."""
+        self._take()
         try:
-            built = self.frame()
+            built = self.builder.frame()
         except ValueError as err:  # a non-finite angle: nothing to draw this time
             self.skipped += 1
             self._warn('joint_states', str(err))
@@ -249,8 +200,16 @@ class ViewerNode(Node):
             self.view.log(*built)
             self.frames += 1
 
+    def cpu_share(self) -> tuple[float, float]:
+        """Return (wall s since start, CPU of this process in % of one core since start)."""
+        wall = time.monotonic() - self._started[0]
+        cpu = time.process_time() - self._started[1]
+        return wall, 100.0 * cpu / wall if wall > 0.0 else 0.0
+
     def destroy_node(self) -> None:
-        self.get_logger().info(f'final counts: frames {self.frames}, skipped {self.skipped}')
+        wall, cpu = self.cpu_share()
+        self.get_logger().info(f'final counts: frames={self.frames} skipped={self.skipped} '
+                               f'wall_s={wall:.1f} cpu_pct={cpu:.1f}')
         self.server.stop()
         self.view.close()
         self._sampler.destroy_node()

@@ -38,6 +38,7 @@ from foxglove.messages import Timestamp
 from foxglove.messages import Vector3
 from robust_adaptive_control.viewing import signals
 from robust_adaptive_control.viewing.scene import circle_points
+from robust_adaptive_control.viewing.scene import COLOURS
 from robust_adaptive_control.viewing.scene import Point
 from robust_adaptive_control.viewing.scene import SceneFrame
 
@@ -56,24 +57,11 @@ TRACE_WIDTH = 0.008
 LABEL_SIZE = 0.04  # m
 DISC_SAMPLES = 120
 
-_RGBA = {
-    'link': (0.55, 0.6, 0.7, 1.0),
-    'actuated': (0.2, 0.35, 0.8, 1.0),
-    'passive': (1.0, 0.6, 0.0, 1.0),
-    'failed': (0.9, 0.1, 0.1, 1.0),
-    'tip': (0.1, 0.1, 0.1, 1.0),
-    'accepted': (0.1, 0.8, 0.2, 1.0),
-    'refused': (0.9, 0.1, 0.1, 1.0),
-    'disc': (1.0, 0.6, 0.0, 0.8),
-    'trace': (0.15, 0.45, 1.0, 0.9),
-    'target': (0.1, 0.8, 0.2, 1.0),
-    'model': (0.1, 0.8, 0.2, 0.45),
-}
 
 
 def colour(role: str) -> Color:
-    """Return the colour of a role of :data:`_RGBA` (``'passive'``, ``'failed'``, ...)."""
-    r, g, b, a = _RGBA[role]
+    """Return the colour of a role of :data:`.scene.COLOURS` (``'passive'``, ``'failed'``, ...)."""
+    r, g, b, a = COLOURS[role]
     return Color(r=r, g=g, b=b, a=a)
 
 

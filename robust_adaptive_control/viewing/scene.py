@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from math import cos
 from math import isfinite
 from math import sin
+from typing import Any
 
 from robust_adaptive_control.planning.kinematics import joint_positions
 
@@ -25,6 +26,20 @@ MODELS = ('arm', 'joint')
 # The joint plant is drawn as one link of this length (m): its angle is what matters.
 JOINT_LINK_LENGTH = 0.5
 DEFAULT_TRACE_TIME = 3.0  # s of tip trace kept on screen
+# RGBA of each role in the view (the Foxglove scene and the figure alike).
+COLOURS = {
+    'link': (0.55, 0.6, 0.7, 1.0),
+    'actuated': (0.2, 0.35, 0.8, 1.0),
+    'passive': (1.0, 0.6, 0.0, 1.0),
+    'failed': (0.9, 0.1, 0.1, 1.0),
+    'tip': (0.1, 0.1, 0.1, 1.0),
+    'accepted': (0.1, 0.8, 0.2, 1.0),
+    'refused': (0.9, 0.1, 0.1, 1.0),
+    'disc': (1.0, 0.6, 0.0, 0.8),
+    'trace': (0.15, 0.45, 1.0, 0.9),
+    'target': (0.1, 0.8, 0.2, 1.0),
+    'model': (0.1, 0.8, 0.2, 0.45),
+}
 
 
 @dataclass(frozen=True)
@@ -166,6 +181,20 @@ def path_from_lines(lines: Sequence[tuple[str, Sequence[Point], tuple[float, ...
         elif ns == BOUNDARY_NS and points:
             radius = max((x * x + y * y) ** 0.5 for x, y in points)
     return PlannedPath(circle=circle, accepted=accepted, disc_radius=radius)
+
+
+def marker_lines(msg: Any) -> list[tuple[str, tuple[tuple[float, float], ...],
+                                         tuple[float, float, float, float]]]:
+    """
+    Read the markers of a ``visualization_msgs/MarkerArray`` as plain line strips.
+
+    Works on a message of the installed type or a decoded bag message (same fields).
+
+    :return: ``(ns, points (x, y) in m, (r, g, b, a))`` per marker, in order.
+    """
+    return [(str(m.ns), tuple((float(p.x), float(p.y)) for p in m.points),
+             (float(m.color.r), float(m.color.g), float(m.color.b), float(m.color.a)))
+            for m in msg.markers]
 
 
 class TipTrace:

@@ -30,19 +30,43 @@ OLD_SUBPROTOCOL = 'foxglove.websocket.v1'
 MESSAGE_DATA = 0x01
 
 
+def protobuf_decoder(schema_name: str, descriptor_set: bytes):
+    """Return bytes -> message of ``schema_name`` from a serialized FileDescriptorSet."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(descriptor_set)
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name)).FromString
+
+
 def decoder(channel: dict[str, Any]):
     """Return a function bytes -> decoded message for an advertised channel."""
     if channel['encoding'] == 'json':
         return lambda payload: json.loads(payload.decode('utf-8'))
     if channel['encoding'] == 'protobuf':
         assert channel['schemaEncoding'] == 'protobuf', channel
-        files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
-        pool = descriptor_pool.DescriptorPool()
-        for file in files.file:
-            pool.Add(file)
-        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(channel['schemaName']))
-        return cls.FromString
+        return protobuf_decoder(channel['schemaName'], base64.b64decode(channel['schema']))
     raise AssertionError(f'unexpected encoding {channel["encoding"]!r}')
+
+
+def read_view_mcap(path) -> dict[str, list[tuple[int, Any]]]:
+    """Read an MCAP file of the view: topic -> [(log time, decoded message)], decoded as above."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, Any]]] = {}
+    decoders: dict[int, Any] = {}
+    with open(path, 'rb') as stream:
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+            if channel.id not in decoders:
+                if channel.message_encoding == 'json':
+                    decoders[channel.id] = lambda data: json.loads(data.decode('utf-8'))
+                else:
+                    assert channel.message_encoding == 'protobuf', channel
+                    assert schema.encoding == 'protobuf', schema
+                    decoders[channel.id] = protobuf_decoder(schema.name, schema.data)
+            out.setdefault(channel.topic, []).append(
+                (message.log_time, decoders[channel.id](message.data)))
+    return out
 
 
 class FoxgloveClient:

@@ -16,7 +16,7 @@ setup(
         (os.path.join('share', package_name, 'config'),
          glob('config/*.yaml') + glob('config/*.xml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
-        (os.path.join('share', package_name, 'foxglove'), glob('foxglove/*.json')),
+        (os.path.join('share', package_name, 'layouts'), glob('layouts/*.json')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'mcap-ros2-support', 'PyYAML',
                       'matplotlib', 'ros-domain-coordinator', 'foxglove-sdk'],

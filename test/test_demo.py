@@ -521,6 +521,63 @@ def test_existing_output_folder_is_refused(tmp_path, capsys):
     assert 'exists already' in capsys.readouterr().err
 
 
+def test_view_options_add_the_viewer_with_the_simulated_arm(capsys):
+    options = parse_options(['--view'])
+    assert options.view_port == 8765
+    assert options.parameters()['viewer'] == {'model': 'arm', 'port': 8765}
+    assert 'viewer' not in parse_options([]).parameters()
+    joint = parse_options(['--scenario', 'joint_mrac', '--view', '--view-port', '0'])
+    assert joint.parameters()['viewer'] == {'model': 'joint', 'port': 0}
+    for args, why in ((['--view', '--composed'], 'separate processes'),
+                      (['--view', '--view-port', '70000'], '0..65535')):
+        with pytest.raises(SystemExit) as exc:
+            parse_options(args)
+        assert exc.value.code == 2 and why in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_demo_view_serves_the_live_scene(tmp_path):
+    """``demo --view``: a Foxglove client gets the scene of the run while it runs."""
+    import re
+
+    from robust_adaptive_control.viewing.foxglove_scene import SCENE_TOPIC
+    from support.foxglove_client import FoxgloveClient
+
+    output, errors = tmp_path / 'view', tmp_path / 'demo_stderr.txt'
+    with realtime_slot(), open(errors, 'w') as err:
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--output', str(output),
+             '--no-figures', '--view', '--view-port', '0', '--duration', '3'],
+            stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 120.0
+            url = None
+            while url is None and time.monotonic() < deadline and proc.poll() is None:
+                found = re.search(r'live view on (ws://\S+)', errors.read_text())
+                url = found.group(1) if found else None
+                time.sleep(0.05)
+            assert url is not None, errors.read_text()
+            with FoxgloveClient(url) as client:
+                client.subscribe(SCENE_TOPIC)
+                client.wait(lambda c: len(c.messages(SCENE_TOPIC)) >= 3, timeout=60.0,
+                            what='three scenes of the run')
+                scenes = client.messages(SCENE_TOPIC)
+        finally:
+            try:
+                out, _ = processes.finish(proc, DEMO_TIMEOUT)
+            except subprocess.TimeoutExpired as timeout:
+                raise AssertionError(f'demo still running after {DEMO_TIMEOUT} s') from timeout
+    lines = errors.read_text()
+    assert proc.returncode == 0, lines[-3000:]
+    assert 'demo: PASS' in out
+    stamps = [t for t, _, _ in scenes]
+    assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
+    assert all(any(e.id == 'arm' for e in update.entities) for _, update, _ in scenes)
+    log = (output / 'logs' / 'viewer.log').read_text()
+    frames = int(re.search(r'final counts: frames=(\d+)', log).group(1))
+    assert frames >= len(scenes)
+
+
 def test_parameters_become_ros_arguments():
     assert format_parameter(True) == 'true'
     assert format_parameter(30.0) == '30.0'

@@ -30,9 +30,9 @@ def test_share_layout(colcon_install):
         assert (share / PACKAGE / 'config' / name).is_file(), f'config/{name} not installed'
     for launch in sorted((ROOT / 'launch').glob('*.launch.py')):
         assert (share / PACKAGE / 'launch' / launch.name).is_file(), f'{launch.name} not installed'
-    layout = share / PACKAGE / 'foxglove' / 'view_layout.json'
+    layout = share / PACKAGE / 'layouts' / 'view_layout.json'
     assert layout.is_file(), 'the Foxglove layout is not installed'
-    assert layout.read_bytes() == (ROOT / 'foxglove' / 'view_layout.json').read_bytes()
+    assert layout.read_bytes() == (ROOT / 'layouts' / 'view_layout.json').read_bytes()
 
 
 def test_ament_index_finds_the_install(colcon_install):

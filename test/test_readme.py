@@ -44,7 +44,8 @@ def test_linked_files_exist():
 
 @pytest.mark.parametrize(('doc', 'nodes'), [
     ('simulator.md', ('simulator',)), ('controller.md', ('controller',)),
-    ('trajectory.md', ('trajectory',)), ('recording.md', ('recorder', 'replay'))])
+    ('trajectory.md', ('trajectory',)), ('recording.md', ('recorder', 'replay')),
+    ('viewing.md', ('viewer',))])
 def test_the_node_docs_show_the_generated_parameter_tables(doc, nodes):
     """Regenerate with `python -m robust_adaptive_control.nodes.param_docs --write docs/<doc>`."""
     tables = param_docs.node_tables()

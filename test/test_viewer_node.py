@@ -338,3 +338,36 @@ def test_the_joint_model_draws_the_joint_and_its_reference_model(make_node, exec
     assert record['error'] == 0.05 and record['torque'] == {'joint1': 1.25}
     assert record['estimates'] == {'k0': 1.0, 'k1': 2.0, 'k2': 3.0}
     assert record['latency_p99_ms'] is None
+
+
+def test_a_replayed_bag_feeds_the_viewer(viewer, executor, rclpy_context, tmp_path, spin):
+    import threading
+
+    from robust_adaptive_control.nodes.replay_node import ReplayNode
+    from robust_adaptive_control.scenarios import run_scenario
+    from support.run_bags import write_run_bag
+
+    run = run_scenario('arm_default', duration=1.0)
+    bag = write_run_bag(tmp_path / 'bag', run)
+    replay = ReplayNode(context=rclpy_context, parameter_overrides=[
+        Parameter('bag', value=str(bag))])
+    try:
+        states = replay.topic_publishers['/joint_states']
+        spin(executor, lambda: states.get_subscription_count() > 0,
+             message='the viewer reads the replayed joint_states')
+        with FoxgloveClient(viewer.url) as client:
+            client.subscribe(SCENE_TOPIC)
+            stop = threading.Event()
+            player = threading.Thread(target=replay.play, args=(stop,), daemon=True)
+            player.start()
+            while player.is_alive():
+                executor.spin_once(timeout_sec=0.01)
+            scenes = client.messages(SCENE_TOPIC)
+    finally:
+        replay.destroy_node()
+    assert len(scenes) >= 5, f'{len(scenes)} frames of a 1 s replay'
+    for stamp, update, _ in scenes:
+        k = stamp // 1_000_000
+        assert stamp == k * 1_000_000
+        line = [(p.x, p.y) for p in entity(update, 'arm').lines[0].points]
+        np.testing.assert_allclose(line, fk_points(run.q[k]), rtol=0, atol=1e-9)

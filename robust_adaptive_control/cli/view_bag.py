@@ -6,7 +6,7 @@ Reads a bag without ROS and feeds its ``joint_states``, ``controller/state``,
 :class:`..viewing.view_builder.ViewBuilder` the viewer node uses; a frame is taken every
 ``1/rate`` s of simulation time and logged on the same channels (``/view/scene``,
 ``/view/signals``) into an MCAP file through the Foxglove SDK. Opened in Foxglove with the
-layout of ``share/robust_adaptive_control/foxglove/view_layout.json``, it shows what the live
+layout of ``share/robust_adaptive_control/layouts/view_layout.json``, it shows what the live
 view showed (docs/viewing.md). ``--figure`` also draws three moments of the run (start, middle,
 end; or ``--at`` times) as a PNG.
 
@@ -238,8 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.figure is not None:
             from robust_adaptive_control.viewing.figure import draw_frames
 
+            name = args.bag.resolve().parent.name if args.bag.name == 'bag' else args.bag.name
             draw_frames(pick_frames(view, args.at), args.figure,
-                        title=f'{args.bag.name}: the live view from above')
+                        title=f'{name}: the live view, from above')
     except (BagError, ValueError, OSError) as err:
         print(f'{PROG}: error: {" ".join(str(err).split())}', file=sys.stderr)
         return 1

@@ -35,8 +35,9 @@ def draw_frames(frames: Sequence[SceneFrame], path: Path, title: str = '') -> Pa
     from matplotlib import pyplot as plt
 
     fig, axes = plt.subplots(1, len(frames), figsize=(4.2 * len(frames), 4.4), squeeze=False)
+    reach = max(_reach(frame) for frame in frames)
     for ax, frame in zip(axes[0], frames, strict=True):
-        _draw(ax, frame)
+        _draw(ax, frame, reach)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -46,7 +47,15 @@ def draw_frames(frames: Sequence[SceneFrame], path: Path, title: str = '') -> Pa
     return path
 
 
-def _draw(ax, frame: SceneFrame) -> None:
+def _reach(frame: SceneFrame) -> float:
+    """Half the side of a square about the base that holds the frame (m)."""
+    reach = max(math.hypot(*p) for p in frame.points)
+    if frame.path is not None and frame.path.disc_radius is not None:
+        reach = max(reach, frame.path.disc_radius)
+    return reach + 0.1
+
+
+def _draw(ax, frame: SceneFrame, reach: float) -> None:
     path = frame.path
     if path is not None and path.disc_radius is not None:
         ax.plot(*_xy(circle_points((0.0, 0.0), path.disc_radius)), color=COLOURS['disc'],
@@ -70,9 +79,6 @@ def _draw(ax, frame: SceneFrame) -> None:
     if frame.target is not None:
         ax.plot(*frame.target, 'o', ms=6, mfc='none', color=COLOURS['target'], zorder=5,
                 label='desired tip')
-    reach = max(math.hypot(*p) for p in frame.points) + 0.1
-    if path is not None and path.disc_radius is not None:
-        reach = max(reach, path.disc_radius + 0.1)
     ax.set_xlim(-reach, reach)
     ax.set_ylim(-reach, reach)
     ax.set_aspect('equal')

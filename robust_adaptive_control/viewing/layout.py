@@ -2,13 +2,13 @@
 The Foxglove layout of the view: a 3D panel of ``/view/scene`` and plots of ``/view/signals``.
 
 Built with the Foxglove SDK's layout classes (``foxglove.layouts``) and shipped as JSON in
-``foxglove/view_layout.json`` (installed into ``share/robust_adaptive_control/foxglove/``); the
+``layouts/view_layout.json`` (installed into ``share/robust_adaptive_control/layouts/``); the
 same layout opens the live server (``viewer``, ``demo --view``) and a bag's view file
 (``view_bag``), whose channels are the same. Two tabs: the arm (scene seen from above, tip
 error, torques, passive joint, estimates, loop) and the joint (scene, angle against the
 reference model, error, torque, gains, loop). Regenerate the file after a change::
 
-    .venv/bin/python -m robust_adaptive_control.viewing.layout --write foxglove/view_layout.json
+    .venv/bin/python -m robust_adaptive_control.viewing.layout --write layouts/view_layout.json
 
 ``test/test_layout.py`` fails when the file and this module disagree.
 """
@@ -25,7 +25,7 @@ from robust_adaptive_control.viewing.foxglove_scene import FRAME_ID
 from robust_adaptive_control.viewing.foxglove_scene import SCENE_TOPIC
 from robust_adaptive_control.viewing.foxglove_scene import SIGNALS_TOPIC
 
-LAYOUT_FILE = 'foxglove/view_layout.json'
+LAYOUT_FILE = 'layouts/view_layout.json'
 ARM_JOINTS = ('joint1', 'joint2')  # the actuated joints of the default arm
 PASSIVE_JOINT = 'joint3'
 THETA = tuple(f'theta_hat_{i}' for i in range(5))

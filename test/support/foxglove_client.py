@@ -81,7 +81,7 @@ class FoxgloveClient:
         self.ws = connect(url, subprotocols=list(subprotocols), open_timeout=10,
                           max_size=None)
         self.subprotocol = self.ws.subprotocol
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
         self.server_info: dict[str, Any] | None = None
         self.channels: dict[int, dict[str, Any]] = {}
         self.texts: list[dict[str, Any]] = []

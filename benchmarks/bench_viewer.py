@@ -117,7 +117,8 @@ def run(seconds: float, domain: int, view: bool) -> dict:
         if client:
             client.join(timeout=5.0)
         metrics = json.loads((out / 'metrics.json').read_text())
-        figures = next(iter(metrics.values())).get('simulator_counts') or {}
+        record = next(iter(metrics.values()))
+        figures = record.get('simulator_counts') or {}
         viewer = counts((out / 'logs' / 'viewer.log').read_text()) if view else {}
         rate = (client.messages / 2 / (client.last - client.first)
                 if client and client.first and client.last > client.first else float('nan'))
@@ -126,7 +127,10 @@ def run(seconds: float, domain: int, view: bool) -> dict:
                 if steps else float('nan'), 'p50': figures.get('loop_latency_p50_us'),
                 'p99': figures.get('loop_latency_p99_us'), 'overruns': figures.get('overruns'),
                 'viewer_cpu': viewer.get('cpu_pct'), 'frames_per_s': rate,
-                'verdict': proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ''}
+                'verdict': proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else '',
+                'why': '' if proc.returncode in (0, 3) else
+                f'{record.get("failure")}; notes {record.get("notes")}; '
+                f'{proc.stderr.strip()[-400:]}'}
 
 
 def main() -> int:
@@ -151,6 +155,8 @@ def main() -> int:
                 print(f'repeat {r + 1} {"with" if view else "without"} viewer: missed '
                       f'{d["missed"]:.3f} %, p50/p99 {d["p50"]}/{d["p99"]} us, overruns '
                       f'{d["overruns"]}{extra}; rc {d["rc"]}', flush=True)
+                if d['why']:
+                    print(f'  the demo failed: {d["why"]}', flush=True)
     finally:
         for proc in load:
             proc.kill()

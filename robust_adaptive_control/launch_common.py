@@ -330,10 +330,15 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
     # never overwrites a bag): time-stamped, like rosbag2's own default.
     overrides['recorder']['output'] = (LaunchConfiguration('bag').perform(context)
                                        or str(stamped_path(f'{scenario}_')))
+    names = [name for name in NODES if record or name != 'recorder']
+    if LaunchConfiguration('view').perform(context).lower() == 'true':
+        port = int(LaunchConfiguration('view_port').perform(context))
+        overrides[VIEWER] = viewer_parameters(spec, port, overrides['simulator'])
+        names.insert(0, VIEWER)
     nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
                         parameters=[str(config_file(name)), overrides[name]],
                         **_nice_prefix(name, mode, priority))
-             for name in NODES if record or name != 'recorder'}
+             for name in names}
     return [*nodes.values(), *_end_rules(nodes)]
 
 
@@ -404,8 +409,10 @@ def scenario_launch_description(scenario: str) -> Any:
     (output folder, must not exist; default ``runs/<scenario>_<YYYY_MM_DD-HH_MM_SS>``),
     ``duration`` (s of reference; 0 = the scenario's), ``realtime_priority`` (SCHED_FIFO
     priority of the simulator, 0 = normal scheduler; the controller gets one less, see
-    :attr:`RealtimeSettings.controller_priority`). In realtime the recorder and the trajectory
-    node run under ``nice -n 10`` (:func:`niceness`). The trajectory node's exit (the end of the
+    :attr:`RealtimeSettings.controller_priority`), ``view`` (true | false: also the viewer,
+    the run live in Foxglove) and ``view_port`` (its port, 8765). In realtime the recorder and
+    the trajectory node run under ``nice -n 10`` without SCHED_FIFO, the viewer always
+    (:func:`niceness`). The trajectory node's exit (the end of the
     reference) stops the simulator and the controller with SIGINT; once both have exited the
     launch shuts down, which stops the recorder (it finishes its bag). Any other node's exit
     shuts the launch down at once.
@@ -435,5 +442,10 @@ def scenario_launch_description(scenario: str) -> Any:
                               description='SCHED_FIFO priority of the realtime simulator, '
                                           'the controller one less (needs root or an rtprio '
                                           'limit); 0: normal scheduler'),
+        DeclareLaunchArgument('view', default_value='false', choices=['true', 'false'],
+                              description='also start the viewer: the run live in Foxglove '
+                                          'on ws://127.0.0.1:<view_port>'),
+        DeclareLaunchArgument('view_port', default_value='8765',
+                              description="the viewer's WebSocket port (0: any free one)"),
         OpaqueFunction(function=lambda context: _nodes_for(context, scenario)),
     ])

@@ -547,7 +547,9 @@ def test_demo_view_serves_the_live_scene(tmp_path):
     with realtime_slot(), open(errors, 'w') as err:
         proc = subprocess.Popen(
             [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--output', str(output),
-             '--no-figures', '--view', '--view-port', '0', '--duration', '3'],
+             '--no-figures', '--view', '--view-port', '0', '--duration', '3',
+             # this test is about the view, not the loop's health on a loaded machine
+             '--max-missed', '100', '--max-overruns', '100', '--max-latency-p99', '1000'],
             stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True)
         try:
             deadline = time.monotonic() + 120.0

@@ -34,16 +34,19 @@ from robust_adaptive_control.nodes import simulator_config
 from robust_adaptive_control.nodes import simulator_node
 from robust_adaptive_control.nodes import trajectory_config
 from robust_adaptive_control.nodes import trajectory_node
+from robust_adaptive_control.nodes import viewer_config
+from robust_adaptive_control.nodes import viewer_node
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH_FILES = sorted((ROOT / 'launch').glob('*.launch.py'))
 PACKAGE = 'robust_adaptive_control'
 TABLES = {'simulator': simulator_config.parameter_table(), 'controller': controller_config.TABLE,
-          'trajectory': trajectory_config.TABLE, 'recorder': recorder_config.TABLE}
+          'trajectory': trajectory_config.TABLE, 'recorder': recorder_config.TABLE,
+          'viewer': viewer_config.TABLE}
 NODE_CLASSES = {'simulator': simulator_node.SimulatorNode,
                 'controller': controller_node.ControllerNode,
                 'trajectory': trajectory_node.TrajectoryNode,
-                'recorder': recorder_node.RecorderNode}
+                'recorder': recorder_node.RecorderNode, 'viewer': viewer_node.ViewerNode}
 ROS_OWN = {'use_sim_time': bool}  # declared by rclpy on every node
 
 
@@ -128,7 +131,10 @@ def test_one_launch_file_per_scenario_and_each_compiles():
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
 def test_launch_arguments(fake_launch, path):
     arguments, _ = describe(path)
-    assert set(arguments) == {'mode', 'record', 'bag', 'duration', 'realtime_priority'}
+    assert set(arguments) == {'mode', 'record', 'bag', 'duration', 'realtime_priority', 'view',
+                              'view_port'}
+    assert arguments['view']['default_value'] == 'false'
+    assert int(arguments['view_port']['default_value']) == 8765
     assert arguments['mode']['default_value'] == 'realtime'
     assert arguments['mode']['choices'] == ['realtime', 'lockstep']
     assert arguments['record']['default_value'] == 'true'
@@ -181,6 +187,23 @@ def test_launch_arguments_reach_the_nodes(fake_launch):
     assert nodes['trajectory'].kwargs['parameters'][1]['duration'] == 30.0
     nodes, _ = expand(path, bag='/tmp/x_bag')
     assert nodes['recorder'].kwargs['parameters'][1]['output'] == '/tmp/x_bag'
+
+
+def test_the_view_argument_adds_the_viewer_with_the_simulated_arm(fake_launch):
+    nodes, rules = expand(ROOT / 'launch' / 'arm_failure.launch.py', view='true',
+                          view_port='0')
+    assert list(nodes) == ['viewer', 'recorder', 'trajectory', 'controller', 'simulator']
+    config, overrides = nodes['viewer'].kwargs['parameters']
+    assert Path(config) == ROOT / 'config' / 'viewer.yaml'
+    assert overrides['model'] == 'arm' and overrides['port'] == 0
+    sim = nodes['simulator'].kwargs['parameters'][1]
+    assert {k: v for k, v in overrides.items() if k.startswith('arm.')} == {
+        k: v for k, v in sim.items() if k in {r.name for r in viewer_config.TABLE}
+        and k.startswith('arm.')}
+    assert nodes['viewer'].kwargs['prefix'] == 'nice -n 10'
+    assert len(rules) == len(nodes)  # its exit (a port in use) ends the launch too
+    joint, _ = expand(ROOT / 'launch' / 'joint_mrac.launch.py', view='true')
+    assert joint['viewer'].kwargs['parameters'][1] == {'model': 'joint', 'port': 8765}
 
 
 def _handlers(path):
@@ -236,6 +259,8 @@ def test_the_real_nodes_accept_the_parameters(rclpy_context, tmp_path, scenario,
     overrides = node_parameters(DEMO_SCENARIOS[scenario], mode,
                                 realtime=RealtimeSettings.for_priority(20), duration=12.0)
     overrides['recorder']['output'] = str(tmp_path / 'bag')
+    overrides['viewer'] = launch_common.viewer_parameters(DEMO_SCENARIOS[scenario], 0,
+                                                          overrides['simulator'])
     for name, cls in NODE_CLASSES.items():
         node = cls(context=rclpy_context,
                    cli_args=['--ros-args', '--params-file', str(ROOT / 'config' / f'{name}.yaml')],

@@ -385,7 +385,7 @@ def test_unwritable_output_exits_non_zero_with_a_message(tmp_path):
     process = start_recorder(tmp_path / 'file' / 'bag', tmp_path)
     output, _ = processes.finish(process, 60)
     assert process.returncode == 1
-    assert 'recorder: error: cannot create bag folder' in output
+    assert 'could not start: cannot create bag folder' in output
     assert 'Traceback' not in output
 
 

@@ -186,4 +186,4 @@ def test_main_plays_and_exits(tmp_path):
     result = subprocess.run(command, capture_output=True, text=True, timeout=60,
                             env=dict(os.environ))
     assert result.returncode == 1
-    assert 'replay: error:' in result.stderr and 'Traceback' not in result.stderr
+    assert 'could not start:' in result.stderr and 'Traceback' not in result.stderr

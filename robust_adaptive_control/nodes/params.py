@@ -221,6 +221,11 @@ def stop_requested() -> bool:
     return _STOP.is_set()
 
 
+def stop_event() -> threading.Event:
+    """Return the event SIGINT and SIGTERM set in a process started by :func:`main`."""
+    return _STOP
+
+
 def running(node: Node) -> bool:
     """Return True while ``node``'s context is up and no stop has been requested."""
     return node.context.ok() and not _STOP.is_set()
@@ -275,8 +280,8 @@ def warn_unknown_overrides(node: Node) -> None:
 
 
 def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
-         executor_factory: Callable[[], Executor] = SingleThreadedExecutor,
-         spin: Callable[[NodeT, Executor], None] = spin_forever,
+         executor_factory: Callable[..., Executor] = SingleThreadedExecutor,
+         spin: Callable[[NodeT, Executor], int | None] = spin_forever,
          restore_signals: bool = True) -> int:
     """
     Run a node: the usual Jazzy ``main()``, with a clean shutdown on Ctrl-C or SIGTERM.
@@ -290,17 +295,20 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
 
     :param node_factory: builds the node (usually the node class itself).
     :param args: command line (``None``: ``sys.argv``), ``--ros-args`` included.
-    :param executor_factory: builds the executor, e.g. ``rclpy.experimental.EventsExecutor``.
-    :param spin: runs ``(node, executor)`` until shutdown; default :func:`spin_forever`.
+    :param executor_factory: builds the executor, e.g. ``rclpy.experimental.EventsExecutor``
+        (called with the node's ``context``).
+    :param spin: runs ``(node, executor)`` until shutdown (default :func:`spin_forever`); it
+        may return the exit status (None: 0), e.g. 1 when the node's work failed.
     :param restore_signals: put the previous SIGINT/SIGTERM handlers back before returning (for
         a caller that goes on); a process entry point passes False, so that a second signal
         while the interpreter exits (``ros2 launch`` forwards the terminal's Ctrl-C, which the
         process group already got) still only sets the flag instead of ending the process with
         a ``KeyboardInterrupt``.
-    :return: exit status: 0, 1 when the node refused its parameters at start-up, 2 when the
-        command line (a ``--params-file`` that is missing or not YAML, a malformed
-        ``--ros-args``) could not be read. Either is one FATAL line with the reason, never a
-        traceback.
+    :return: exit status: 0 (or what ``spin`` returned), 1 when the node refused its
+        parameters at start-up (a ``ValueError``, ``TypeError`` or ``ParameterException``: a
+        bad value, a bag that cannot be created or read), 2 when the command line (a
+        ``--params-file`` that is missing or not YAML, a malformed ``--ros-args``) could not be
+        read. Either is one FATAL line with the reason, never a traceback.
     """
     _STOP.clear()
     if not init_from_command_line(
@@ -308,6 +316,7 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         return 2
     previous = {sig: signal.signal(sig, _request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    code = 0
     try:
         try:
             node = node_factory()
@@ -315,9 +324,9 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
             get_logger('main').fatal(f'could not start: {one_line(err)}')
             return 1
         warn_unknown_overrides(node)
-        executor = executor_factory()
+        executor = executor_factory(context=node.context)
         executor.add_node(node)
-        spin(node, executor)
+        code = spin(node, executor) or 0
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -327,4 +336,4 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         if restore_signals:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    return 0
+    return code

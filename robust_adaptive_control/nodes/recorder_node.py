@@ -14,13 +14,10 @@ from collections.abc import Callable
 from collections.abc import Sequence
 import gc
 import importlib
-import signal
 import sys
 import time
 from typing import Any
 
-import rclpy
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -248,18 +245,6 @@ class RecorderNode(Node):
         return counts
 
 
-class _StopFlag:
-    """Set by SIGINT and SIGTERM; the spin loop checks it every SPIN_TIMEOUT."""
-
-    def __init__(self) -> None:
-        self.is_set = False
-        signal.signal(signal.SIGINT, self._set)
-        signal.signal(signal.SIGTERM, self._set)
-
-    def _set(self, signum: int, frame: Any) -> None:
-        self.is_set = True
-
-
 def drain(executor: Any, node: RecorderNode, idle: float = DRAIN_IDLE,
           longest: float = DRAIN_MAX) -> int:
     """
@@ -281,13 +266,16 @@ def drain(executor: Any, node: RecorderNode, idle: float = DRAIN_IDLE,
             return last - first
 
 
-def _record(node: RecorderNode, stop: _StopFlag) -> None:
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
+def _record(node: RecorderNode, executor: Any) -> int:
+    """
+    Spin until SIGINT/SIGTERM (or a write error), take what DDS still holds, finish the bag.
+
+    :return: 0, or 1 when a write failed (the node logged why).
+    """
     # Everything allocated so far lives for the whole run: keep it out of every collection.
     gc.freeze()
     try:
-        while not stop.is_set and node.error is None:
+        while params.running(node) and node.error is None:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
         if node.error is None:
             drain(executor, node)
@@ -295,8 +283,7 @@ def _record(node: RecorderNode, stop: _StopFlag) -> None:
         pass
     finally:
         node.close()
-        executor.remove_node(node)
-        executor.shutdown(timeout_sec=1.0)
+    return 1 if node.error is not None else 0
 
 
 def main(args: list[str] | None = None) -> int:
@@ -304,28 +291,12 @@ def main(args: list[str] | None = None) -> int:
     Run the recorder until SIGINT or SIGTERM, then finish the bag.
 
     :param args: command line arguments for rclpy (``--ros-args ...``); default sys.argv.
-    :return: 0 on a clean stop, 1 if the bag could not be created or a write failed, 2 when
-        the command line (``--params-file``, ``--ros-args``) could not be read.
+    :return: 0 on a clean stop, 1 if the bag could not be created (one FATAL line ``could not
+        start: <reason>``) or a write failed, 2 when the command line (``--params-file``,
+        ``--ros-args``) could not be read (:func:`.params.main`, as every node).
     """
-    if not params.init_from_command_line(
-            args, lambda reason: print(f'recorder: error: {reason}', file=sys.stderr)):
-        return 2
-    stop = _StopFlag()
-    code = 0
-    try:
-        node = RecorderNode()
-    except (BagError, ParameterException) as err:
-        print(f'recorder: error: {err}', file=sys.stderr)
-        code = 1
-    else:
-        params.warn_unknown_overrides(node)
-        try:
-            _record(node, stop)
-        finally:
-            code = 1 if node.error is not None else 0
-            node.destroy_node()
-    rclpy.try_shutdown()
-    return code
+    return params.main(RecorderNode, args, executor_factory=EventsExecutor, spin=_record,
+                       restore_signals=False)
 
 
 if __name__ == '__main__':

@@ -8,7 +8,6 @@ sleep-until-deadline loop on the monotonic clock: message ``k`` goes out at
 """
 
 from collections.abc import Sequence
-import signal
 import sys
 import threading
 import time
@@ -16,8 +15,6 @@ from typing import Any
 
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -175,46 +172,40 @@ def _spin(executor: Any, done: threading.Event) -> None:
         done.set()
 
 
+def _play(node: ReplayNode, executor: Any) -> int:
+    """
+    Play the bag in this thread while another one serves the node (its parameter services).
+
+    :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 when the bag
+        could not be read on the way (one error line).
+    """
+    done = threading.Event()
+    spinner = threading.Thread(target=_spin, args=(executor, done), daemon=True)
+    spinner.start()
+    try:
+        count = node.play(params.stop_event())
+    except BagError as err:
+        node.get_logger().error(f'cannot play the bag: {params.one_line(err)}')
+        return 1
+    finally:
+        done.set()
+        spinner.join()
+    node.get_logger().info(f'played {count} messages from {node.get_parameter("bag").value}')
+    return 0
+
+
 def main(args: list[str] | None = None) -> int:
     """
     Play the bag given by the ``bag`` parameter, then exit (unless ``loop``).
 
     :param args: command line arguments for rclpy (``--ros-args -p bag:=...``); default sys.argv.
-    :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 on a bad bag,
-        2 when the command line (``--params-file``, ``--ros-args``) could not be read.
+    :return: 0 when the bag was played or playing was stopped by SIGINT/SIGTERM, 1 on a bad bag
+        (one FATAL line ``could not start: <reason>``, or an error line while playing), 2 when
+        the command line (``--params-file``, ``--ros-args``) could not be read
+        (:func:`.params.main`, as every node).
     """
-    if not params.init_from_command_line(
-            args, lambda reason: print(f'replay: error: {reason}', file=sys.stderr)):
-        return 2
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        node = ReplayNode()
-    except (BagError, ParameterException) as err:
-        print(f'replay: error: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    params.warn_unknown_overrides(node)
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    spinner = threading.Thread(target=_spin, args=(executor, stop), daemon=True)
-    spinner.start()
-    code = 0
-    try:
-        count = node.play(stop)
-        node.get_logger().info(f'played {count} messages from {node.get_parameter("bag").value}')
-    except BagError as err:
-        print(f'replay: error: {err}', file=sys.stderr)
-        code = 1
-    finally:
-        stop.set()
-        spinner.join()
-        executor.remove_node(node)
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return params.main(ReplayNode, args, executor_factory=EventsExecutor, spin=_play,
+                       restore_signals=False)
 
 
 if __name__ == '__main__':

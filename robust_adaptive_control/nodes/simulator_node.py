@@ -43,6 +43,7 @@ from robust_adaptive_control.nodes.qos import CLOCK_QOS
 from robust_adaptive_control.nodes.qos import COMMAND_QOS
 from robust_adaptive_control.nodes.qos import STATE_PUBLISHER_QOS
 from robust_adaptive_control.nodes.qos import STATUS_QOS
+from robust_adaptive_control.nodes.realtime_pacer import RealtimePacer
 from robust_adaptive_control.nodes.simulator_config import command_problem
 from robust_adaptive_control.nodes.simulator_config import parameter_table
 from robust_adaptive_control.nodes.simulator_config import SimulatorConfig
@@ -57,9 +58,6 @@ ANSWER_RING = 1024  # published states whose publish time is kept for the latenc
 STATUS_PERIOD = 1.0  # s of wall time between ~/status messages
 START_CHECK_PERIOD = 0.02  # s of wall time between two checks of wait_for_subscribers
 WAIT_REPORT_PERIOD = 5.0  # s of wall time between two 'still waiting' lines
-# No executor work is started closer than this to a realtime deadline (s): a callback started
-# later could delay the step (one command callback costs about 0.1-0.2 ms here).
-CALLBACK_GUARD = 2.5e-4
 STALL_WARNING = 5.0  # s of lockstep waiting before the status turns WARN and a warning is logged
 THROTTLE = 1.0  # s between repeats of the same error or warning
 
@@ -196,16 +194,13 @@ class SimulatorNode(Node):
         self.loop = LoopCounts()
         self.accepted = 0
         self.rejected = 0
-        self.overruns = 0
+        self._pacer = RealtimePacer(self._dt)
         self._overruns_reported = 0
         self.republished = 0
         self.period_errors = PeriodErrors()
-        self._last_step_time: float | None = None
         self._listened = False
         self._scheduler = 'normal'
         self._last_publish = time.monotonic()
-        self._t0 = time.perf_counter()
-        self._k0 = 0
         self._ready = False
         self._matched_at: float | None = None
         self._wait_reported = time.monotonic()
@@ -549,69 +544,49 @@ class SimulatorNode(Node):
                 'tens of ms: set busy_wait to about 0.0003 s')
         return applied
 
+    @property
+    def overruns(self) -> int:
+        """Periods the realtime loop skipped after waking up late (see :meth:`_skip`)."""
+        return self._pacer.overruns
+
     def _anchor(self) -> None:
         """Restart the wall-clock schedule: the current state is due now and published."""
-        self._t0 = time.perf_counter()
-        self._k0 = self._plant.k
-        self._last_step_time = None
+        self._pacer.anchor(self._plant.k)
         self._listened = self._state_pub.get_subscription_count() > 0
         if self._failure_step is not None and self._plant.k >= self._failure_step:
             self._scheduled_failure()
         self._publish_state()
 
-    def _deadline(self) -> float:
-        return self._t0 + (self._plant.k + 1 - self._k0) * self._dt
-
     def _realtime_step(self, executor: Executor) -> None:
-        clock = time.perf_counter
-        busy = self._busy_wait()
-        if busy <= 0.0:
-            # Sleep in the executor until the deadline, serving callbacks as they come (the
-            # answer to the current state included, however late in the period): no CPU spent
-            # waiting, which a real-time loop sharing its CPU with the controller needs.
-            # Under SCHED_FIFO the wake-up is some 20-50 us late (docs/simulator.md).
-            served = False
-            while True:
-                remaining = self._deadline() - clock()  # a ~/reset inside moves the schedule
-                if remaining <= 0.0 and served:
-                    break
-                executor.spin_once(timeout_sec=max(0.0, remaining))
-                served = True
-            deadline = self._deadline()
-        else:
-            guard = min(CALLBACK_GUARD, 0.25 * self._dt)
-            served = False
-            while True:
-                # Re-read the deadline: a ~/reset inside spin_once moves the schedule.
-                remaining = self._deadline() - clock()
-                # Serve the executor at least once per step, even when late, or it would starve.
-                if remaining <= guard and served:
-                    break
-                executor.spin_once(timeout_sec=max(0.0, remaining - max(busy, guard)))
-                served = True
-            deadline = self._deadline()
-            while clock() < deadline:
-                pass
-        now = clock()
-        if now - deadline >= self._dt:
-            self._skip(now - deadline)
+        # Sleep in the executor until the deadline, serving callbacks as they come (the answer
+        # to the current state included, however late in the period): no CPU spent waiting,
+        # which a real-time loop sharing its CPU with the controller needs. Under SCHED_FIFO
+        # the wake-up is some 20-50 us late (docs/simulator.md). With busy_wait the end of the
+        # period is polled instead.
+        pacer = self._pacer
+        deadline = pacer.wait(self._current_step, executor.spin_once, self._busy_wait())
+        now = pacer.clock()
+        late = pacer.late_periods(now, deadline)
+        if late:
+            self._skip(late, now - deadline)
         self._advance(self._held_command())
-        if self._last_step_time is not None:
-            self.period_errors.add(abs(now - self._last_step_time - self._dt))
-        self._last_step_time = now
+        error = pacer.period_error(now)
+        if error is not None:
+            self.period_errors.add(error)
         if self._plant.k % 1000 == 0:
             gc.collect(1)
+
+    def _current_step(self) -> int:
+        return self._plant.k
 
     def _busy_wait(self) -> float:
         # Jitter only matters to a listener: with no joint_states subscriber (checked with each
         # status), sleep instead of polling, so an unattended simulator leaves the CPU alone.
         return self.parameters.config.busy_wait if self._listened else 0.0
 
-    def _skip(self, late: float) -> None:
+    def _skip(self, missed: int, late: float) -> None:
         """More than a period late: move the schedule by whole periods instead of bursting."""
-        missed = int(late / self._dt)
-        self.overruns += missed
-        self._t0 += missed * self._dt
+        self._pacer.skip(missed)
         self.get_logger().warning(
             f'realtime loop {late * 1e3:.2f} ms late: skipped {missed} period(s) '
             f'({self.overruns} in all); simulation time now lags wall time',

@@ -48,13 +48,13 @@ from robust_adaptive_control.analysis.metrics import metrics
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.demo_options import fifo_permitted
 from robust_adaptive_control.cli.demo_options import parse_options
+from robust_adaptive_control.cli.demo_processes import describe_exit
+from robust_adaptive_control.cli.demo_processes import format_parameter
+from robust_adaptive_control.cli.demo_processes import parse_summary
+from robust_adaptive_control.cli.demo_processes import ros_arguments
 from robust_adaptive_control.cli.demo_report import format_counts
 from robust_adaptive_control.cli.demo_report import published_and_recorded
 from robust_adaptive_control.cli.demo_report import unrecorded
-from robust_adaptive_control.cli.demo_runs import describe_exit
-from robust_adaptive_control.cli.demo_runs import format_parameter
-from robust_adaptive_control.cli.demo_runs import parse_summary
-from robust_adaptive_control.cli.demo_runs import ros_arguments
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.recording.bag_reader import message_counts

@@ -17,6 +17,7 @@ from robust_adaptive_control.cli.demo_options import MAX_MISSED_PCT
 from robust_adaptive_control.cli.demo_options import MAX_OVERRUNS_PCT
 from robust_adaptive_control.cli.demo_options import parse_options
 from robust_adaptive_control.cli.demo_options import Thresholds
+from robust_adaptive_control.cli.demo_processes import parse_summary
 from robust_adaptive_control.cli.demo_report import describe_setup
 from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
 from robust_adaptive_control.cli.demo_report import EXIT_FAILED
@@ -25,7 +26,6 @@ from robust_adaptive_control.cli.demo_report import EXIT_OK
 from robust_adaptive_control.cli.demo_report import exit_status
 from robust_adaptive_control.cli.demo_report import run_verdict
 from robust_adaptive_control.cli.demo_report import setup_description
-from robust_adaptive_control.cli.demo_runs import parse_summary
 from robust_adaptive_control.cli.demo_runs import RunResult
 from robust_adaptive_control.cli.demo_verdict import describe_failed_band
 from robust_adaptive_control.cli.demo_verdict import format_number
@@ -287,7 +287,7 @@ def test_lowering_the_demo_lowers_every_thread_of_it():
     # In a child interpreter: niceness cannot be lowered back without privileges.
     script = (
         'import os, threading\n'
-        'from robust_adaptive_control.cli.demo_runs import lower_own_priority\n'
+        'from robust_adaptive_control.cli.demo_processes import lower_own_priority\n'
         'ready, done = threading.Event(), threading.Event()\n'
         'seen = {}\n'
         'def worker():\n'

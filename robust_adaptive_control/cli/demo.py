@@ -51,12 +51,12 @@ import sys
 from robust_adaptive_control.cli.demo_options import DemoOptions
 from robust_adaptive_control.cli.demo_options import parse_options
 from robust_adaptive_control.cli.demo_options import PROG
+from robust_adaptive_control.cli.demo_processes import StopFlag
 from robust_adaptive_control.cli.demo_report import EXIT_USAGE
 from robust_adaptive_control.cli.demo_report import report
 from robust_adaptive_control.cli.demo_runs import ComposedRun
 from robust_adaptive_control.cli.demo_runs import ProcessRun
 from robust_adaptive_control.cli.demo_runs import Progress
-from robust_adaptive_control.cli.demo_runs import StopFlag
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id

@@ -1,12 +1,13 @@
 """
-The demo's run engines, their supervision, the monitor node and the progress line.
+The demo's run engines and the progress line.
 
 The nodes run as processes (:class:`ProcessRun`) or composed in this process
 (:class:`ComposedRun`).
 
 A run starts the nodes in order, watches them until the reference ends (or a node dies, the run
 stalls, the user interrupts), stops them and returns a :class:`RunResult`; docs/demo.md has the
-sequence and the priorities.
+sequence and the priorities. The node processes are in :mod:`.demo_processes`, the monitor
+node in :mod:`.demo_monitor`.
 """
 
 from __future__ import annotations
@@ -20,31 +21,30 @@ from dataclasses import field
 import os
 from pathlib import Path
 import re
-import shutil
-import signal
-import subprocess
 import sys
 import time
 import traceback
 from typing import Any
 from typing import IO
 
-from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
+from robust_adaptive_control.cli.demo_monitor import init_context
+from robust_adaptive_control.cli.demo_monitor import MonitorNode
 from robust_adaptive_control.cli.demo_options import DemoOptions
 from robust_adaptive_control.cli.demo_options import PROG
-from robust_adaptive_control.cli.demo_options import StallPlan
-from robust_adaptive_control.domain import domain_environment
+from robust_adaptive_control.cli.demo_processes import child_environment
+from robust_adaptive_control.cli.demo_processes import ControllerStall
+from robust_adaptive_control.cli.demo_processes import log_tail
+from robust_adaptive_control.cli.demo_processes import lower_own_priority
+from robust_adaptive_control.cli.demo_processes import NodeProcess
+from robust_adaptive_control.cli.demo_processes import parse_summary
+from robust_adaptive_control.cli.demo_processes import ros_arguments
+from robust_adaptive_control.cli.demo_processes import SIGINT_WAIT
+from robust_adaptive_control.cli.demo_processes import StopFlag
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import LOW_PRIORITY_NICE
 from robust_adaptive_control.launch_common import niceness
@@ -53,13 +53,8 @@ from robust_adaptive_control.launch_common import VIEWER
 from robust_adaptive_control.nodes.controller_node import ControllerNode
 from robust_adaptive_control.nodes.recorder_node import RecorderNode
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
-from robust_adaptive_control.nodes.simulator_node import STATUS_QOS
 from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
-from rosgraph_msgs.msg import Clock as ClockMsg
-import yaml
 
-SIGINT_WAIT = 5.0  # s a node gets to stop after SIGINT, before SIGTERM
-SIGTERM_WAIT = 3.0  # s after SIGTERM, before SIGKILL
 RECORDER_WAIT = 30.0  # s the recorder gets to finish the bag after SIGINT
 START_TIMEOUT = 120.0  # s (wall) for a node to come up, or the simulator to start
 STALL_TIMEOUT = 30.0  # s (wall) without simulation progress before the run is given up
@@ -75,66 +70,8 @@ PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a te
 # s the nodes get to stop on a terminal's Ctrl-C (sent to the whole process group) before the
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.
 INTERRUPT_GRACE = 2.0
-LOG_TAIL_LINES = 12
-SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
 VIEW_URL = re.compile(r'ws://[^\s]+:\d+')  # the address the viewer logs when it serves
 VIEW_URL_WAIT = 5.0  # s for the viewer's first log line
-# /clock for the monitor: newest only, best effort (compatible with the simulator's reliable
-# writer, which then never waits for this reader's acknowledgements).
-MONITOR_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                               reliability=ReliabilityPolicy.BEST_EFFORT,
-                               durability=DurabilityPolicy.VOLATILE)
-
-
-# ---------------------------------------------------------------- parameters as arguments
-
-
-def format_parameter(value: Any) -> str:
-    """Write a value as ``--ros-args -p name:=value`` text (YAML; doubles keep a point)."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return '[' + ', '.join(format_parameter(v) for v in value) + ']'
-    if isinstance(value, str) and _yaml_retypes(value):
-        return "'" + value.replace("'", "''") + "'"  # a string that YAML would read otherwise
-    return str(value)
-
-
-def _yaml_retypes(text: str) -> bool:
-    """Return True when YAML would not read ``text`` back as that same string ('1', 'true')."""
-    try:
-        return yaml.safe_load(text) != text
-    except yaml.YAMLError:
-        return True
-
-
-def ros_arguments(node: str, overrides: Mapping[str, Any]) -> list[str]:
-    """``--ros-args --params-file config/<node>.yaml -p name:=value ...``."""
-    args = ['--ros-args', '--params-file', str(config_file(node))]
-    for name, value in overrides.items():
-        args += ['-p', f'{name}:={format_parameter(value)}']
-    return args
-
-
-def parse_summary(text: str) -> dict[str, int]:
-    """
-    Read the simulator's ``final counts: key=value ...`` line (the last one in ``text``).
-
-    :return: counter name -> value; empty when there is no such line. A pair whose value is
-        not an integer (``scheduler=normal``, ``nan``) or that has no ``=`` is left out.
-    """
-    pairs: dict[str, int] = {}
-    for line in text.splitlines():
-        match = SUMMARY.search(line)
-        if match:
-            pairs = {}
-            for item in match['pairs'].split():
-                key, sep, value = item.partition('=')
-                if sep and re.fullmatch(r'[+-]?\d+', value):
-                    pairs[key] = int(value)
-    return pairs
 
 
 # ---------------------------------------------------------------- progress
@@ -217,302 +154,6 @@ class RunResult:
     nice: dict[str, int | None] = field(default_factory=dict)
     stall: dict[str, Any] | None = None
     controller_counts: dict[str, int] = field(default_factory=dict)
-
-
-class StopFlag:
-    """Set by SIGINT or SIGTERM while installed (a context manager)."""
-
-    def __init__(self) -> None:
-        self.is_set = False
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> StopFlag:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._set)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def _set(self, signum: int, frame: Any) -> None:
-        self.is_set = True
-
-
-def child_environment(domain_id: int) -> dict[str, str]:
-    """Return the nodes' environment: this one, on the run's domain (domain_environment)."""
-    env = domain_environment(domain_id)
-    env.update(PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
-    return env
-
-
-def describe_exit(code: int) -> str:
-    """``exit status 1`` or ``killed by SIGKILL`` for a ``Popen.returncode``."""
-    if code < 0:
-        try:
-            return f'killed by {signal.Signals(-code).name}'
-        except ValueError:
-            return f'killed by signal {-code}'
-    return f'exit status {code}'
-
-
-def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
-    """Return the last ``lines`` lines of a log file, indented (empty if none)."""
-    try:
-        text = path.read_text(encoding='utf-8', errors='replace')
-    except OSError:
-        return ''
-    return '\n'.join('    ' + line for line in text.splitlines()[-lines:])
-
-
-class NodeProcess:
-    """
-    One node in its own process, its output in ``logs/<name>.log``.
-
-    :param name: the node name (a key of :data:`..launch_common.NODES`).
-    :param args: its ``--ros-args ...``.
-    :param log: its log file.
-    :param env: its environment.
-    :param nice: niceness to add to the process (``nice -n``), 0 for none. ``nice`` executes
-        the node in its place (the process is the node's); without a ``nice`` program the
-        demo raises the niceness of the new process itself, right after starting it.
-    """
-
-    def __init__(self, name: str, args: list[str], log: Path, env: Mapping[str, str],
-                 nice: int = 0) -> None:
-        self.name = name
-        self.log = log
-        command = [sys.executable, '-m', f'robust_adaptive_control.nodes.{name}_node', *args]
-        nice_program = shutil.which('nice', path=env.get('PATH')) if nice else None
-        if nice_program is not None:
-            command = [nice_program, '-n', str(nice), *command]
-        with open(log, 'w', encoding='utf-8') as out:
-            out.write('$ ' + ' '.join(command) + '\n')
-            out.flush()
-            self.popen = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT,
-                                          stdin=subprocess.DEVNULL, env=dict(env))
-        if nice and nice_program is None:
-            try:
-                os.setpriority(os.PRIO_PROCESS, self.popen.pid,
-                               os.getpriority(os.PRIO_PROCESS, self.popen.pid) + nice)
-            except OSError:
-                pass
-
-    def niceness(self) -> int | None:
-        """Return the process's niceness now (its main thread's), None once it is gone."""
-        if self.poll() is not None:
-            return None
-        try:
-            return os.getpriority(os.PRIO_PROCESS, self.popen.pid)
-        except OSError:
-            return None
-
-    def poll(self) -> int | None:
-        """Return the exit status, or None while it runs."""
-        return self.popen.poll()
-
-    def interrupt(self) -> None:
-        """Send SIGINT (a node's Ctrl-C: it stops cleanly) if it still runs."""
-        if self.poll() is None:
-            self.popen.send_signal(signal.SIGINT)
-
-    def finish(self, wait: float = SIGINT_WAIT) -> str | None:
-        """
-        Wait for the end after :meth:`interrupt`; SIGTERM, then SIGKILL, after timeouts.
-
-        :param wait: seconds to wait after SIGINT.
-        :return: None after a clean stop (exit status 0), else what happened.
-        """
-        escalation = ((None, wait), (signal.SIGTERM, SIGTERM_WAIT), (signal.SIGKILL, None))
-        for sig, timeout in escalation:
-            if sig is not None:
-                self.popen.send_signal(sig)
-            try:
-                code = self.popen.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                continue
-            if sig is not None:
-                return (f'{self.name} did not stop within {wait:g} s of SIGINT: sent '
-                        f'{sig.name}, {describe_exit(code)}')
-            return None if code == 0 else f'{self.name} stopped with {describe_exit(code)}'
-        raise AssertionError('unreachable: SIGKILL ends every process')
-
-    def death(self) -> str:
-        """Say how it ended, with the end of its log."""
-        return (f'the {self.name} node died ({describe_exit(self.popen.returncode)}); the end '
-                f'of {self.log}:\n{log_tail(self.log)}')
-
-
-class ControllerStall:
-    """
-    The ``--stall-controller`` fault: SIGSTOP to the controller, SIGCONT a wall time later.
-
-    SIGSTOP once the simulation time reaches ``plan.at``, SIGCONT ``plan.duration`` s of wall
-    time after it. Plain Python: the run feeds it the simulation time and sends the signals.
-
-    :param plan: when and for how long.
-    :param send: sends a signal to the controller process (``send(signal.SIGSTOP)``).
-    :param clock: wall clock (s), monotonic.
-    """
-
-    def __init__(self, plan: StallPlan, send: Callable[[int], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.plan = plan
-        self._send = send
-        self._clock = clock
-        self.stopped_at_sim: float | None = None
-        self.resumed_at_sim: float | None = None
-        self.stopped_wall: float | None = None
-        self.stopped_for: float | None = None
-        self.resumed_early = False
-
-    @property
-    def stopped(self) -> bool:
-        """The controller is stopped now (SIGSTOP sent, SIGCONT not yet)."""
-        return self.stopped_wall is not None and self.stopped_for is None
-
-    def update(self, sim_time: float | None) -> None:
-        """
-        Act on the simulation time seen now (s; None before the first ``/clock``).
-
-        Sends SIGSTOP once ``sim_time >= plan.at``, SIGCONT once ``plan.duration`` of wall time
-        has passed since; at most one of each.
-        """
-        if self.stopped_wall is None:
-            if sim_time is not None and sim_time >= self.plan.at:
-                self._send(signal.SIGSTOP)
-                self.stopped_wall = self._clock()
-                self.stopped_at_sim = sim_time
-        elif self.stopped and self._clock() - self.stopped_wall >= self.plan.duration:
-            self.resume(sim_time)
-
-    def wait_time(self) -> float | None:
-        """Wall time until the SIGCONT is due (s, >= 0), None while none is pending."""
-        if not self.stopped:
-            return None
-        return max(0.0, self.stopped_wall + self.plan.duration - self._clock())
-
-    def resume(self, sim_time: float | None, early: bool = False) -> bool:
-        """
-        Send SIGCONT if the controller is stopped (always safe to call; sends it only once).
-
-        :param sim_time: the simulation time seen now (s), recorded as ``resumed_at_sim``.
-        :param early: the run ends (or failed) before ``plan.duration`` was over.
-        :return: whether SIGCONT was sent now.
-        """
-        if not self.stopped:
-            return False
-        try:
-            self._send(signal.SIGCONT)
-        finally:
-            self.stopped_for = self._clock() - self.stopped_wall
-            self.resumed_at_sim = sim_time
-            self.resumed_early = early and self.stopped_for < self.plan.duration
-        return True
-
-    def to_dict(self) -> dict[str, Any]:
-        """Return the set-up record: ``at``, ``for`` (s), the simulation times seen."""
-        return {'at': self.plan.at, 'for': self.plan.duration,
-                'stopped_at_sim': self.stopped_at_sim, 'resumed_at_sim': self.resumed_at_sim,
-                'stopped_for_wall': self.stopped_for, 'resumed_early': self.resumed_early}
-
-
-class MonitorNode(Node):
-    """
-    The demo's own node: follows ``simulator/status`` and looks at the ROS graph.
-
-    :param follow_clock: also follow the simulation time on ``/clock`` (:attr:`sim_time`;
-        the trigger of ``--stall-controller``). Off otherwise: no extra reader for the run.
-    :param kwargs: passed to ``Node.__init__`` (``context``).
-    """
-
-    def __init__(self, follow_clock: bool = False, **kwargs: Any) -> None:
-        super().__init__('demo_monitor', **kwargs)
-        self.status: dict[str, str] = {}
-        self.sim_time: float | None = None
-        self.create_subscription(DiagnosticStatus, 'simulator/status', self._on_status,
-                                 STATUS_QOS)
-        if follow_clock:
-            self.create_subscription(ClockMsg, '/clock', self._on_clock, MONITOR_CLOCK_QOS)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self)
-
-    def _on_status(self, msg: DiagnosticStatus) -> None:
-        self.status = {item.key: item.value for item in msg.values}
-
-    def _on_clock(self, msg: ClockMsg) -> None:
-        t = msg.clock.sec + msg.clock.nanosec * 1e-9
-        if self.sim_time is None or t > self.sim_time:
-            self.sim_time = t
-
-    @property
-    def started(self) -> bool:
-        """The simulator has published a status after its start condition held."""
-        return bool(self.status) and self.status.get('command') != 'waiting_for_subscribers'
-
-    def spin(self, timeout: float) -> None:
-        """Serve the subscription for at most ``timeout`` s."""
-        self._executor.spin_once(timeout_sec=timeout)
-
-    def has_node(self, name: str) -> bool:
-        """Whether a node of that name is in the graph."""
-        return name in self.get_node_names()
-
-    def has_publisher(self, topic: str, node: str) -> bool:
-        """Whether ``node`` publishes ``topic`` (relative names resolve here)."""
-        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
-        return any(info.node_name == node for info in infos)
-
-    def has_subscriber(self, topic: str, node: str) -> bool:
-        """Whether ``node`` subscribes to ``topic``."""
-        infos = self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic))
-        return any(info.node_name == node for info in infos)
-
-    def note(self) -> str:
-        """Describe the run for the progress line: step and, in realtime, the overruns."""
-        status = self.status
-        if not status:
-            return ''
-        text = f'step {status.get("step", "?")}'
-        if status.get('mode') == 'realtime':
-            text += f', overruns {status.get("overruns", "?")}'
-        return text
-
-    def destroy_node(self) -> None:
-        """Remove the node from its executor, then destroy it."""
-        self._executor.remove_node(self)
-        self._executor.shutdown(timeout_sec=1.0)
-        super().destroy_node()
-
-
-def lower_own_priority(increment: int) -> int:
-    """
-    Add ``increment`` to the niceness of every thread of this process (the DDS threads too).
-
-    On Linux niceness is per thread (``setpriority(PRIO_PROCESS, 0)`` changes the calling
-    thread only), so each thread in ``/proc/self/task`` is set; threads started later inherit
-    their creator's. It cannot be undone without privileges: call it after the last child that
-    must keep the normal niceness has been started.
-
-    :return: the calling thread's niceness afterwards.
-    """
-    task = Path('/proc/self/task')
-    threads = [int(t) for t in os.listdir(task)] if task.is_dir() else [0]
-    for tid in threads:
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid,
-                           min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
-        except OSError:  # a thread that has ended, or no permission
-            pass
-    return os.getpriority(os.PRIO_PROCESS, 0)
-
-
-def init_context(domain_id: int) -> Context:
-    """Initialise a private rclpy context on the run's domain, without signal handlers."""
-    context = Context()
-    rclpy.init(context=context, domain_id=domain_id,
-               signal_handler_options=SignalHandlerOptions.NO)
-    return context
 
 
 class ProcessRun:

@@ -39,13 +39,14 @@ import gc
 import json
 from pathlib import Path
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from typing import Any
 
+from common import burners
+from common import spread
 from robust_adaptive_control.cli.idle_spin import IdleSpinners
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
@@ -218,11 +219,6 @@ def demo(seconds: float, domain: int, scenario: str, no_idle_spin: bool = False
                 'metrics': metrics}
 
 
-def burners(count: int) -> list[subprocess.Popen]:
-    """Start ``count`` CPU-burning processes at normal priority."""
-    return [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(count)]
-
-
 def share(figures: dict[str, Any]) -> float:
     """Missed share (%) of loop figures."""
     steps = figures.get('loop_steps') or 0
@@ -277,9 +273,6 @@ def main() -> int:
     finally:
         for proc in load:
             proc.kill()
-    def spread(values: list[float]) -> str:
-        return (f'median {statistics.median(values):.3f} (min {min(values):.3f}, max '
-                f'{max(values):.3f})')
     print(f'\n{args.repeats} repeats, {args.seconds:g} s each, load {args.load}, FIFO '
           f'{priority or "not permitted"}:')
     print(f'bare missed %        {spread([share(b) for b, _ in rows])}')

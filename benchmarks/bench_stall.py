@@ -29,6 +29,7 @@ import sys
 import tempfile
 from typing import Any
 
+from common import burners
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 
@@ -67,11 +68,6 @@ def stall_run(stall: str, duration: float, domain: int) -> dict[str, Any]:
                 'stall': record.get('stall') or {}, 'aims': aims,
                 'injected': record.get('stall_controller') or {},
                 'brake_steps': (record.get('simulator_counts') or {}).get('brake_steps')}
-
-
-def burners(count: int) -> list[subprocess.Popen]:
-    """Start ``count`` CPU-burning processes at normal priority."""
-    return [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(count)]
 
 
 def _value(value: Any, digits: int) -> str:

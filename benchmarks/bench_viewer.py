@@ -21,13 +21,14 @@ import json
 from pathlib import Path
 import re
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 
+from common import burners
+from common import spread
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.domain import reserve_domain_id
 from websockets.sync.client import connect
@@ -140,8 +141,7 @@ def main() -> int:
     parser.add_argument('--load', type=int, default=0, help='CPU burners at normal priority')
     args = parser.parse_args()
     domain = reserve_domain_id()
-    load = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-            for _ in range(args.load)]
+    load = burners(args.load)
     rows = []
     try:
         for r in range(args.repeats):
@@ -160,10 +160,6 @@ def main() -> int:
     finally:
         for proc in load:
             proc.kill()
-
-    def spread(values: list[float]) -> str:
-        return (f'median {statistics.median(values):.3f} (min {min(values):.3f}, max '
-                f'{max(values):.3f})')
 
     print(f'\n{args.repeats} repeats, {args.seconds:g} s each, load {args.load}:')
     for key, label in (('missed', 'missed %'), ('p99', 'latency p99 (us)'),

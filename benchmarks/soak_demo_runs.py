@@ -20,12 +20,13 @@ import json
 import os
 from pathlib import Path
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
 from typing import Any
 
+from common import burners
+from common import spread
 from robust_adaptive_control.domain import reserve_domain_id
 
 
@@ -54,14 +55,6 @@ def share(counts: dict[str, Any], key: str) -> float:
     return 100.0 * counts.get(key, 0) / steps if steps else float('nan')
 
 
-def spread(values: list[float]) -> str:
-    """Median (min..max) of the finite values."""
-    values = [v for v in values if v == v]
-    if not values:
-        return 'not measured'
-    return f'{statistics.median(values):.3g} ({min(values):.3g}..{max(values):.3g})'
-
-
 def main() -> int:
     """Run the study and print one row per run and a summary per scenario."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -71,8 +64,7 @@ def main() -> int:
     parser.add_argument('--keep-failed', type=Path, default=Path('runs/soak_failed'),
                         help='folder the run folders of runs that did not pass are copied to')
     args = parser.parse_args()
-    burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-               for _ in range(args.load)]
+    load = burners(args.load)
     base = reserve_domain_id()  # one id, held for the whole study (runs are sequential)
     results: dict[str, list[dict[str, Any]]] = {s: [] for s in args.scenarios}
     try:
@@ -92,7 +84,7 @@ def main() -> int:
                           f'{c.get("loop_latency_p50_us")}/{c.get("loop_latency_p99_us")} us, '
                           f'overruns {c.get("overruns")} | {r["verdict"]}', flush=True)
     finally:
-        for proc in burners:
+        for proc in load:
             proc.kill()
     print(f'\n{args.runs} runs per scenario, load {args.load}:')
     for scenario, rows in results.items():

@@ -65,7 +65,7 @@ LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
 SIM = Parameter('use_sim_time', value=True)
 BAD_CENTER = [0.3, 0.0]  # with R = 0.2 m the circle reaches |p| = 0.5 m > 0.49 m (theory 1.5)
 START0 = Parameter('start_time', value=0.0)
-# Issue 7: the arm fully actuated by design; a failure leaves another split.
+# The arm fully actuated by design: a failure leaves another split.
 FULL = (False, False, False)
 JOINT3_FAILED = (False, False, True)
 ACTUATED = Parameter('arm.passive_joints', value=list(FULL))

@@ -51,10 +51,13 @@ from robust_adaptive_control.nodes.controller_config import REFERENCE_NAMES
 from robust_adaptive_control.nodes.controller_config import TABLE
 from robust_adaptive_control.nodes.conversions import fill_float64_array
 from robust_adaptive_control.nodes.conversions import float64_array_message
+from robust_adaptive_control.nodes.conversions import status_values
 from robust_adaptive_control.nodes.conversions import tag_command
 from robust_adaptive_control.nodes.failure_status import FAILED_JOINTS_KEY
+from robust_adaptive_control.nodes.failure_status import failures_report
 from robust_adaptive_control.nodes.failure_status import parse_failed_joints
 from robust_adaptive_control.nodes.failure_status import status_change
+from robust_adaptive_control.nodes.failure_status import switch_sentence
 from robust_adaptive_control.nodes.params import main as run_node
 from robust_adaptive_control.nodes.params import running
 from robust_adaptive_control.nodes.params import ValidatedParameters
@@ -82,6 +85,10 @@ LATE_LOG_PERIOD = 10.0  # s between two log lines on late or stale states (diagn
 FRESH_VERDICT = timing.TimingVerdict(timing.FRESH, 0.0, 0)
 TOTAL_KEYS = ('steps', 'late', 'stale', 'old', 'stalls', 'missed', 'rejected')
 PRUNE_MARGIN = 1.0  # s of reference kept behind the newest answered stamp
+
+
+_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+           'error': DiagnosticStatus.ERROR}
 
 
 class _Pending(NamedTuple):
@@ -390,52 +397,24 @@ class ControllerNode(Node):
             f'{settings.torque_rate:g} N m/s meanwhile')
 
     def _on_switches(self, switches: Sequence[Any]) -> None:
-        names = self._joint_names
         for switch in switches:
-            detection = switch.detection
-            how = ('notified by the simulator status' if detection.source == 'notified'
-                   else f'detected from the applied effort, {detection.latency_steps} step(s) '
-                   f'after the first mismatch at t = {detection.first_evidence:.3f} s')
-            passive = [names[j] for j, p in enumerate(switch.passive) if p]
-            then = ('braking: no Cartesian task is safe for this split, the working joints are '
-                    'damped to rest' if switch.braking else
-                    f'tracking with the underactuated law, passive {", ".join(passive)}')
-            self.get_logger().warning(
-                f'actuator of {names[detection.joint]} failed ({how}); switched at t = '
-                f'{switch.t:.3f} s, estimates kept; {then}')
+            self.get_logger().warning(switch_sentence(switch, self._joint_names))
         self._publish_failures()
 
     def _publish_failures(self) -> None:
         """Publish ``~/failures``: which actuators the law takes as failed, and the switch."""
-        law, names = self.law, self._joint_names
-        failed = sorted(law.detector.failed)
-        last = law.switches[-1] if law.switches else None
+        law = self.law
+        level, message, values = failures_report(
+            self._joint_names, law.detector.failed, law.passive, law.braking,
+            law.switches[-1] if law.switches else None)
         msg = self._failures_msg
-        if not failed:
-            msg.level, msg.message = DiagnosticStatus.OK, 'all actuators working'
-        elif law.braking:
-            msg.level = DiagnosticStatus.ERROR
-            msg.message = (f'failed: {", ".join(names[j] for j in failed)}; braking (no '
-                           'Cartesian task is safe)')
-        else:
-            msg.level = DiagnosticStatus.WARN
-            msg.message = (f'failed: {", ".join(names[j] for j in failed)}; tracking with the '
-                           'underactuated law')
-        values = {
-            'failed_joints': ','.join(names[j] for j in failed),
-            'passive_joints': ','.join(names[j] for j, p in enumerate(law.passive) if p),
-            'switch_time': '' if last is None else f'{last.t:.9f}',
-            'source': '' if last is None else ('status' if last.detection.source == 'notified'
-                                               else 'effort'),
-            'detection_latency_steps': '' if last is None else str(last.detection.latency_steps),
-            'braking': str(law.braking).lower(),
-        }
+        msg.level, msg.message = _LEVELS[level], message
         msg.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         self._failures_pub.publish(msg)
 
     def _on_simulator_status(self, msg: DiagnosticStatus) -> None:
         """Notification: joints the simulator lists as failed; a restore or reset undoes it."""
-        values = {kv.key: kv.value for kv in msg.values}
+        values = status_values(msg)
         text = values.get(FAILED_JOINTS_KEY)
         if text is None:
             return

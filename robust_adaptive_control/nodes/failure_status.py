@@ -1,15 +1,19 @@
 """
-What a new simulator status says about the actuators, against what was known: a pure diff.
+Actuator failure reports, as plain data: the simulator's news and the controller's report.
 
 The simulator's ``~/status`` lists its failed joints (``failed_joints``) and its step. Against
 the joints the last status listed, a new one can mean: the simulator was reset (its step went
 back while failures were known: every actuator works again), joints restored, joints newly
 failed. :func:`status_change` says which; the controller node applies it to its law.
+:func:`parse_failed_joints` reads a ``failed_joints`` value. :func:`failures_report` is the
+content of the controller's ``~/failures`` status, :func:`switch_sentence` the line it logs at a
+switch of the fail-over law.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 from typing import NamedTuple
 
 
@@ -73,3 +77,56 @@ def parse_failed_joints(text: str, joint_names: Sequence[str],
                              'design (arm.passive_joints), so it cannot fail')
         failed.add(joint)
     return frozenset(failed)
+
+
+def switch_sentence(switch: Any, names: Sequence[str]) -> str:
+    """
+    Return the warning logged when the fail-over law switches (a ``control.failover`` switch).
+
+    :param switch: has ``t``, ``passive``, ``braking`` and ``detection`` (``joint``,
+        ``source``, ``latency_steps``, ``first_evidence``).
+    :param names: the joint names, in joint order.
+    """
+    detection = switch.detection
+    how = ('notified by the simulator status' if detection.source == 'notified'
+           else f'detected from the applied effort, {detection.latency_steps} step(s) '
+           f'after the first mismatch at t = {detection.first_evidence:.3f} s')
+    passive = [names[j] for j, p in enumerate(switch.passive) if p]
+    then = ('braking: no Cartesian task is safe for this split, the working joints are '
+            'damped to rest' if switch.braking else
+            f'tracking with the underactuated law, passive {", ".join(passive)}')
+    return (f'actuator of {names[detection.joint]} failed ({how}); switched at t = '
+            f'{switch.t:.3f} s, estimates kept; {then}')
+
+
+def failures_report(names: Sequence[str], failed: Sequence[int], passive: Sequence[bool],
+                    braking: bool, last_switch: Any | None) -> tuple[str, str, dict[str, str]]:
+    """
+    Return the controller's ``~/failures`` status: the actuators the law takes as failed.
+
+    :param failed: 0-based failed joints; ``passive`` the law's present split.
+    :param braking: the law brakes (no safe Cartesian task is left).
+    :param last_switch: the last switch record (see :func:`switch_sentence`), None if none.
+    :return: ``(level, message, values)``: level ``'ok'``, ``'warn'`` or ``'error'``; values
+        ``failed_joints``, ``passive_joints``, ``switch_time``, ``source``,
+        ``detection_latency_steps``, ``braking``.
+    """
+    failed = sorted(failed)
+    listed = ', '.join(names[j] for j in failed)
+    if not failed:
+        level, message = 'ok', 'all actuators working'
+    elif braking:
+        level, message = 'error', f'failed: {listed}; braking (no Cartesian task is safe)'
+    else:
+        level, message = 'warn', f'failed: {listed}; tracking with the underactuated law'
+    last = last_switch
+    values = {
+        FAILED_JOINTS_KEY: ','.join(names[j] for j in failed),
+        'passive_joints': ','.join(names[j] for j, p in enumerate(passive) if p),
+        'switch_time': '' if last is None else f'{last.t:.9f}',
+        'source': '' if last is None else ('status' if last.detection.source == 'notified'
+                                           else 'effort'),
+        'detection_latency_steps': '' if last is None else str(last.detection.latency_steps),
+        'braking': str(braking).lower(),
+    }
+    return level, message, values

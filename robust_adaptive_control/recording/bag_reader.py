@@ -269,6 +269,20 @@ def _messages(path: Path, stream: IO[bytes], items: Iterator[tuple]) -> Iterator
         stream.close()
 
 
+def _open(bag: str | os.PathLike, topics: Iterable[str] | str | None
+          ) -> tuple[Path, IO[bytes], BagIndex, list[str] | None]:
+    """Open a bag's MCAP file and check it: (path, open stream, index, selected topics)."""
+    path = find_mcap(bag)
+    stream = open(path, 'rb')
+    try:
+        index = _read_index(stream, path)
+        selected = _select_channels(index, topics)
+    except BaseException:
+        stream.close()
+        raise
+    return path, stream, index, selected
+
+
 def iter_raw(bag: str | os.PathLike,
              topics: Iterable[str] | str | None = None) -> Iterator[RawMessage]:
     """
@@ -282,14 +296,7 @@ def iter_raw(bag: str | os.PathLike,
         publish_time_ns, data).
     :raises BagError: not a bag, not MCAP, truncated, damaged, empty, or a topic is missing.
     """
-    path = find_mcap(bag)
-    stream = open(path, 'rb')
-    try:
-        index = _read_index(stream, path)
-        selected = _select_channels(index, topics)
-    except BaseException:
-        stream.close()
-        raise
+    path, stream, index, selected = _open(bag, topics)
     messages = make_reader(stream, validate_crcs=True).iter_messages(
         topics=selected, log_time_order=True)
     return _messages(path, stream, (
@@ -313,14 +320,7 @@ def iter_decoded(bag: str | os.PathLike,
     except ImportError as err:
         raise BagError('decoding needs the mcap-ros2-support package (pip install '
                        'mcap-ros2-support)') from err
-    path = find_mcap(bag)
-    stream = open(path, 'rb')
-    try:
-        index = _read_index(stream, path)
-        selected = _select_channels(index, topics)
-    except BaseException:
-        stream.close()
-        raise
+    path, stream, index, selected = _open(bag, topics)
     reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
     decoded = reader.iter_decoded_messages(topics=selected, log_time_order=True)
     return _messages(path, stream, (

@@ -334,6 +334,7 @@ def _nodes_for(context: Any, scenario: str) -> list[Any]:
     if LaunchConfiguration('view').perform(context).lower() == 'true':
         port = int(LaunchConfiguration('view_port').perform(context))
         overrides[VIEWER] = viewer_parameters(spec, port, overrides['simulator'])
+        overrides['simulator']['wait_for_subscribers'] += 1  # the viewer reads joint_states
         names.insert(0, VIEWER)
     nodes = {name: Node(package=PACKAGE, executable=name, name=name, output='screen',
                         parameters=[str(config_file(name)), overrides[name]],

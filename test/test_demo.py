@@ -525,6 +525,8 @@ def test_view_options_add_the_viewer_with_the_simulated_arm(capsys):
     options = parse_options(['--view'])
     assert options.view_port == 8765
     assert options.parameters()['viewer'] == {'model': 'arm', 'port': 8765}
+    # the simulator also waits for the viewer's joint_states reader
+    assert options.parameters()['simulator']['wait_for_subscribers'] == 3
     assert 'viewer' not in parse_options([]).parameters()
     joint = parse_options(['--scenario', 'joint_mrac', '--view', '--view-port', '0'])
     assert joint.parameters()['viewer'] == {'model': 'joint', 'port': 0}

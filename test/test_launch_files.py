@@ -201,6 +201,7 @@ def test_the_view_argument_adds_the_viewer_with_the_simulated_arm(fake_launch):
         k: v for k, v in sim.items() if k in {r.name for r in viewer_config.TABLE}
         and k.startswith('arm.')}
     assert nodes['viewer'].kwargs['prefix'] == 'nice -n 10'
+    assert sim['wait_for_subscribers'] == 3  # controller, recorder and the viewer
     assert len(rules) == len(nodes)  # its exit (a port in use) ends the launch too
     joint, _ = expand(ROOT / 'launch' / 'joint_mrac.launch.py', view='true')
     assert joint['viewer'].kwargs['parameters'][1] == {'model': 'joint', 'port': 8765}

@@ -122,3 +122,16 @@ def test_the_default_output_sits_beside_the_bag(tmp_path):
     assert view_bag.default_output(tmp_path / 'run' / 'bag') == tmp_path / 'run' / \
         'bag_view.mcap'
     assert view_bag.default_output(tmp_path / 'x.mcap') == tmp_path / 'x_view.mcap'
+
+
+def test_a_reset_in_the_bag_starts_the_frames_again(arm_run, tmp_path):
+    """A state whose stamp goes back (a simulator reset) is drawn at once."""
+    bag = write_run_bag(tmp_path / 'reset', arm_run, foreign_states={500: (0, 0.1)}, extra={
+        'trajectory/path': ('std_msgs/msg/Float64MultiArray', [])})
+    view = view_bag.read_view(bag)
+    stamps = [f.stamp_ns for f, _ in view.frames]
+    back = next(i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1])
+    assert stamps[back] == 0 and stamps[back - 1] == 500 * MS
+    assert view.frames[back][0].points[1] == pytest.approx(
+        (ARM.lengths[0] * np.cos(0.1), ARM.lengths[0] * np.sin(0.1)), abs=1e-12)
+    assert view.warnings == []  # a path topic of another type is left alone

@@ -75,10 +75,12 @@ class Probe:
         return all(p.get_subscription_count() > 0
                    for p in (self.states, self.controller, self.status, self.path))
 
-    def publish_state(self, k: int, q=None, names=NAMES, effort=(4.0, -3.0, 0.0)) -> None:
+    def publish_state(self, k: int, q=None, names=NAMES, effort=(4.0, -3.0, 0.0),
+                      stamp: Time | None = None) -> None:
         q = arm_q(k) if q is None else q
         ns = stamp_ns(k)
-        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        if stamp is None:
+            stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         self.states.publish(JointState(header=Header(stamp=stamp), name=names, position=q,
                                        velocity=[0.1, 0.2, 0.7][:len(q)],
                                        effort=list(effort)[:len(q)]))
@@ -91,6 +93,11 @@ class Probe:
               'loop_latency_p50_us': '150', 'loop_latency_p99_us': '620', **values}
         self.status.publish(DiagnosticStatus(
             name='simulator', values=[KeyValue(key=k, value=v) for k, v in kv.items()]))
+
+
+def viewer_raw_publisher(probe):
+    """Return a second joint_states writer: it sends serialized bytes as they are."""
+    return probe.node.create_publisher(JointState, 'joint_states', STATE_PUBLISHER_QOS)
 
 
 @pytest.fixture
@@ -243,13 +250,16 @@ def test_unsubscribe_stops_a_channel_and_resubscribe_restarts_it(viewer, probe, 
     with FoxgloveClient(viewer.url) as client:
         (sub,) = client.subscribe(SCENE_TOPIC)
         k = 0
-        while not client.messages(SCENE_TOPIC):
+        deadline = time.monotonic() + 20.0
+        while not client.messages(SCENE_TOPIC) and time.monotonic() < deadline:
             k = stream(executor, probe, 0.1, k)
+        assert client.messages(SCENE_TOPIC), f'no scene in 20 s ({client.closed_reason})'
         client.unsubscribe(sub)
-        k = stream(executor, probe, 0.3, k)  # whatever was in flight arrives
+        k = stream(executor, probe, 0.5, k)  # whatever was in flight arrives
         before = len(client.messages(SCENE_TOPIC))
-        k = stream(executor, probe, 0.5, k)
-        assert len(client.messages(SCENE_TOPIC)) == before
+        k = stream(executor, probe, 1.0, k)
+        # At most one frame that was on its way; subscribed, a second brings about 30.
+        assert len(client.messages(SCENE_TOPIC)) - before <= 1
         client.subscribe(SCENE_TOPIC)
         deadline = time.monotonic() + 20.0
         while len(client.messages(SCENE_TOPIC)) == before and time.monotonic() < deadline:
@@ -273,6 +283,20 @@ def test_malformed_states_are_skipped_and_the_view_goes_on(viewer, probe, execut
         while time.monotonic() < end:
             probe.publish_state(2, q=[0.1, float('nan'), 0.2])
             executor.spin_once(timeout_sec=0.005)
+        assert client.messages(SCENE_TOPIC) == []
+        skipped = viewer.skipped
+        # Bytes that are no JointState, and a stamp before the epoch: skipped, counted.
+        raw = viewer_raw_publisher(probe)
+        deadline = time.monotonic() + 10.0
+        while not raw.get_subscription_count() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        assert raw.get_subscription_count(), 'the viewer does not read the second writer'
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            raw.publish(b'\x00\x01\x00\x00garbage')
+            probe.publish_state(1, stamp=Time(sec=-5, nanosec=0))
+            executor.spin_once(timeout_sec=0.005)
+        assert viewer.skipped > skipped
         assert client.messages(SCENE_TOPIC) == []
         k = 3
         deadline = time.monotonic() + 20.0

@@ -151,6 +151,9 @@ class DemoOptions:
         out['recorder']['output'] = str(self.bag)
         if self.view_port is not None:
             out[VIEWER] = viewer_parameters(self.scenario, self.view_port, out['simulator'])
+            # The viewer reads joint_states too: without one more, the simulator could start
+            # once the viewer and the recorder listen, before the controller does.
+            out['simulator']['wait_for_subscribers'] += 1
         if self.composed and 'realtime_priority' in out['controller']:
             # One process: the controller would put every thread of it (the executor that
             # also runs the simulator, and the analysis afterwards) under SCHED_FIFO.

@@ -17,7 +17,6 @@ stderr); 2 bad arguments.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import field
@@ -49,6 +48,7 @@ from robust_adaptive_control.viewing.view_builder import ViewSetup
 PROG = 'view_bag'
 DEFAULT_RATE = 30.0  # Hz of simulation time, as the live view
 PATH_TOPIC = 'trajectory/path'
+PATH_TYPE = 'visualization_msgs/msg/MarkerArray'
 
 
 @dataclass
@@ -71,7 +71,10 @@ def _setup(bag: str | os.PathLike, states: str, arm: PlanarArmParams,
     """Detect the plant from the first state (one joint: the joint) and fix what is drawn."""
     parse = JointStateParser()
     for msg in iter_raw(bag, states):
-        _, names, *_ = parse(msg.data)
+        try:
+            _, names, *_ = parse(msg.data)
+        except Exception:  # noqa: BLE001 - malformed bytes: the next state says the plant
+            continue
         if len(names) == 1:
             return ViewSetup(model='joint', lengths=(), passive=(), joint_names=tuple(names),
                              trace_time=trace_time)
@@ -83,10 +86,21 @@ def _setup(bag: str | os.PathLike, states: str, arm: PlanarArmParams,
     raise BagError(f'{bag}: no joint_states message')
 
 
-def _paths(bag: str | os.PathLike, topic: str | None) -> Iterator[tuple[int, list]]:
+def _paths(bag: str | os.PathLike, topic: str | None,
+           problems: dict[str, str]) -> list[tuple[int, list]]:
+    """Return the planner's paths of the bag, (log time, line strips), unreadable ones left out."""
+    out: list[tuple[int, list]] = []
     if topic is None:
-        return iter(())
-    return ((msg.log_time_ns, marker_lines(msg.message)) for msg in iter_decoded(bag, topic))
+        return out
+    try:
+        for msg in iter_decoded(bag, topic):
+            try:
+                out.append((msg.log_time_ns, marker_lines(msg.message)))
+            except (AttributeError, TypeError, ValueError) as err:
+                problems.setdefault(topic, f'{topic}: not a MarkerArray path ({err})')
+    except BagError as err:
+        problems.setdefault(topic, f'{topic}: {err}')
+    return out
 
 
 def read_view(bag: str | os.PathLike, rate: float = DEFAULT_RATE, *,
@@ -108,14 +122,17 @@ def read_view(bag: str | os.PathLike, rate: float = DEFAULT_RATE, *,
     states = roles['joint_states']
     prefix = states[:-len('/joint_states')]
     types = topic_types(bag)
-    path_topic = f'{prefix}/{PATH_TOPIC}' if f'{prefix}/{PATH_TOPIC}' in types else None
+    path_topic = f'{prefix}/{PATH_TOPIC}'
+    if types.get(path_topic) != PATH_TYPE:
+        path_topic = None
     setup = _setup(bag, states, arm or default_arm(), trace_time)
     builder = ViewBuilder(setup)
     view = BagView()
     problems: dict[str, str] = {}
     period = round(NS_PER_S / rate)
     due: int | None = None
-    paths = list(_paths(bag, path_topic))
+    last_stamp = -1
+    paths = _paths(bag, path_topic, problems)
     parse = JointStateParser()
     topics = [t for t in (states, roles['controller_state'], roles['simulator_status'])
               if t is not None]
@@ -126,8 +143,9 @@ def read_view(bag: str | os.PathLike, rate: float = DEFAULT_RATE, *,
             if msg.topic == states:
                 stamp, names, q, qd, effort = parse(msg.data)
                 builder.on_state(stamp, names, q, qd, effort)
-                if due is None:
+                if due is None or stamp < last_stamp:  # the first state, or after a reset
                     due = stamp
+                last_stamp = stamp
                 if stamp >= due:
                     built = builder.frame()
                     if built is not None:
@@ -241,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
             name = args.bag.resolve().parent.name if args.bag.name == 'bag' else args.bag.name
             draw_frames(pick_frames(view, args.at), args.figure,
                         title=f'{name}: the live view, from above')
-    except (BagError, ValueError, OSError) as err:
+    except (BagError, ValueError, OverflowError, OSError) as err:
         print(f'{PROG}: error: {" ".join(str(err).split())}', file=sys.stderr)
         return 1
     for warning in view.warnings:

@@ -183,6 +183,7 @@ class ViewerNode(Node):
             try:
                 _, _, names, values, _, _ = read_joint_state(data, with_effort=False)
             except ValueError as err:
+                self.skipped += 1
                 self._warn('controller/state', str(err))
             else:
                 self.builder.on_signals(names, values)
@@ -196,9 +197,15 @@ class ViewerNode(Node):
             self.skipped += 1
             self._warn('joint_states', str(err))
             return
-        if built is not None:
+        if built is None:
+            return
+        try:
             self.view.log(*built)
-            self.frames += 1
+        except (ValueError, OverflowError, TypeError) as err:  # never the end of the viewer
+            self.skipped += 1
+            self._warn('view', f'a frame could not be sent: {err}')
+            return
+        self.frames += 1
 
     def cpu_share(self) -> tuple[float, float]:
         """Return (wall s since start, CPU of this process in % of one core since start)."""

@@ -81,9 +81,11 @@ class ViewBuilder:
         """
         Take a ``joint_states`` message's values; joints in any order are put in joint order.
 
-        :raises ValueError: the names do not hold the joints drawn, or the positions are
-            missing (the newest state is then unchanged).
+        :raises ValueError: the stamp is negative, the names do not hold the joints drawn, or
+            the positions are missing (the newest state is then unchanged).
         """
+        if stamp_ns < 0:
+            raise ValueError(f'a negative stamp ({stamp_ns} ns): not a simulation time')
         order = self.setup.joint_names
         names = tuple(names)
         if names != order:

@@ -99,6 +99,8 @@ class Scenario:
     :param initial_offset: initial tip offset from p_d(0) (m), theory 1.6.
     :param description: one line for listings.
     :param failure: an actuator failure (law ``'failover'``), or None.
+    :param joint_initial: initial angle and rate of the joint (rad, rad/s); the reference
+        model starts at rest at 0, so a non-zero value is an initial tracking error.
     """
 
     name: str
@@ -116,6 +118,7 @@ class Scenario:
     initial_offset: tuple[float, float] = INITIAL_OFFSET
     description: str = ''
     failure: JointFailure | None = None
+    joint_initial: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -272,9 +275,9 @@ def build_reference(scenario: Scenario) -> Reference:
 
 
 def initial_state(scenario: Scenario) -> tuple[float, ...]:
-    """Return the initial joint angles (rad): IK of theory 1.6 (arm), 0 (joint)."""
+    """Return the initial joint angles (rad): IK of theory 1.6 (arm), ``joint_initial`` (joint)."""
     if scenario.model == 'joint':
-        return (0.0,)
+        return (float(scenario.joint_initial[0]),)
     (px, py), _, _ = circle_reference(scenario.reference, 0.0)
     dx, dy = scenario.initial_offset
     return initial_configuration(scenario.real, (px + dx, py + dy), q3=scenario.q3_0, elbow=1)
@@ -301,7 +304,8 @@ def build_plant(scenario: Scenario) -> ArmPlant | JointPlant:
         return ArmPlant(scenario.real, initial_state(scenario), dt=scenario.dt, disturbance=dist)
     dist = (PiecewiseConstantDisturbance(1, scenario.d_max, scenario.seed)
             if scenario.d_max > 0.0 else None)
-    return JointPlant(scenario.real, dt=scenario.dt, disturbance=dist)
+    th0, w0 = scenario.joint_initial
+    return JointPlant(scenario.real, th0, w0, dt=scenario.dt, disturbance=dist)
 
 
 def run_scenario(scenario_or_name: Scenario | str, duration: float | None = None) -> RunLog:

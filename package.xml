@@ -34,6 +34,13 @@
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
   <!-- foxglove-sdk (PyPI): the viewer node's Foxglove WebSocket server -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <!-- the study tools (sweep, tune): compiled batch kernels, Dask, Parquet, progress, optuna -->
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-optuna-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -42,6 +42,8 @@ setup(
             'recover_bag = robust_adaptive_control.cli.recover_bag:main',
             'demo = robust_adaptive_control.cli.demo:main',
             'view_bag = robust_adaptive_control.cli.view_bag:main',
+            'sweep = robust_adaptive_control.cli.sweep:main',
+            'tune = robust_adaptive_control.cli.tune:main',
         ],
     },
 )

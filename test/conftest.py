@@ -34,6 +34,8 @@ os.environ.update(domain_environment(
 # start too; removed at the end of the run.
 _CACHE = tempfile.mkdtemp(prefix='rac_test_cache_')
 os.environ[CACHE_ENV] = _CACHE
+# Compiled batch kernels (numba) too: compiled once per run, loaded by every worker process.
+os.environ['NUMBA_CACHE_DIR'] = os.path.join(_CACHE, 'numba')
 
 @pytest.fixture
 def private_map_cache(tmp_path, monkeypatch):

@@ -20,6 +20,8 @@ LAYERS = (
     ('control',),                # the laws and their timing rules
     ('scenarios', 'viewing'),    # the headless closed-loop runs; the live view's scene
     ('analysis', 'nodes'),       # metrics, bands, figures / the rclpy nodes
+    ('batch',),                  # compiled closed loops over a batch of runs
+    ('studies',),                # study files, sweeps, summaries, tuning
     ('launch_common',),          # node parameters of the demo and the launch files
     ('domain',),                 # DDS set-up of our processes (finds the discovery profile)
     ('cli',),                    # the command-line tools

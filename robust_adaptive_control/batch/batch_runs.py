@@ -202,7 +202,7 @@ def _run_arm(group: list[Scenario], trace: bool) -> list[tuple[dict[str, Any], b
     for b, a in enumerate(acc):
         r, passive = int(ip[b, ak.N_ACTIVE]), int(ip[b, ak.PASSIVE_JOINT])
         out.append((_arm_metrics(a, r, passive, int(ip[b, ak.LAW]), dt, steps),
-                    a[ak.FINITE] == 0.0, trace_x[b] if trace else None,
+                    bool(a[ak.FINITE] == 0.0), trace_x[b] if trace else None,
                     trace_u[b, :, :r] if trace else None))
     return out
 
@@ -274,7 +274,7 @@ def _run_joint(group: list[Scenario], trace: bool) -> list[tuple[dict[str, Any],
                   float(a[jk.INPUT_PEAK]),
                   [float(v) for v in a[jk.GAINS_FINAL:jk.GAINS_FINAL + 3]]
                   if ip[b, jk.LAW] == jk.LAW_MRAC else None)
-        out.append((dict(zip(MRAC_KEYS, values, strict=True)), a[jk.FINITE] == 0.0,
+        out.append((dict(zip(MRAC_KEYS, values, strict=True)), bool(a[jk.FINITE] == 0.0),
                     trace_x[b] if trace else None, trace_u[b] if trace else None))
     return out
 

@@ -1,0 +1,94 @@
+"""
+``sweep STUDY.yaml``: run a robustness study of batched headless runs (docs/studies.md).
+
+The study's runs go to a local Dask cluster (one worker process per core) unless
+``--scheduler tcp://HOST:PORT`` names an existing one, or ``--workers 0`` runs them in this
+process. The output folder (``--output``, default ``study_<name>``) gets ``results.parquet``
+(``--csv`` adds ``results.csv``), ``summary.json``, ``summary.md`` and ``figures/``; an
+interrupted study started again with the same file and folder continues where it stopped.
+Exit status: 0 done, 1 a study that cannot run (one ``sweep: error:`` line), 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+
+from robust_adaptive_control.studies.study import load_study
+from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.sweep import remove_chunks
+from robust_adaptive_control.studies.sweep import sweep
+
+PROG = 'sweep'
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``sweep``."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('study', type=Path, help='the study file (YAML, docs/studies.md)')
+    parser.add_argument('-o', '--output', type=Path, metavar='DIR',
+                        help='output folder (default: study_<name> in the current folder)')
+    parser.add_argument('--scheduler', metavar='tcp://HOST:PORT',
+                        help='run on this Dask scheduler instead of a local cluster')
+    parser.add_argument('--workers', type=int, metavar='N',
+                        help='local worker processes (default: one per core; 0: this process)')
+    parser.add_argument('--csv', action='store_true', help='also write results.csv')
+    parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--restart', action='store_true',
+                        help='forget the finished chunks in the output folder and start again')
+    return parser
+
+
+def report_lines(summary: dict) -> list[str]:
+    """The few lines printed at the end of a sweep."""
+    lines = [f"{summary['study']}: {summary['runs']} runs of {summary['scenario']} "
+             f"({summary['diverged']} diverged, {summary['refused']} refused)"]
+    worst = summary.get('worst')
+    if worst:
+        values = ', '.join(f'{k}={v:.4g}' for k, v in worst['values'].items())
+        value = 'diverged' if worst['diverged'] else f"{worst['value']:.4g}"
+        lines.append(f"worst {summary['objective']} = {value} (run {worst['run']}: {values})")
+    stats = summary['percentiles'].get(summary['objective'])
+    if stats:
+        lines.append(f"{summary['objective']}: p50 {stats['p50']:.4g}, p95 {stats['p95']:.4g}, "
+                     f"max {stats['max']:.4g}")
+    for band in summary['bands']:
+        share = 'n/a' if band['share'] is None else f"{100.0 * band['share']:.1f} %"
+        lines.append(f"band {band['quantity']} {band['condition']}: {share} of the runs")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    Run ``sweep``.
+
+    :param argv: arguments without the program name; default ``sys.argv[1:]``.
+    :return: 0 when the study ran, 1 when it cannot (one line on stderr).
+    """
+    args = build_parser().parse_args(argv)
+    try:
+        study = load_study(args.study)
+        output = args.output or Path(f'study_{study.name}')
+        if args.restart:
+            remove_chunks(output)
+        with Executor(args.scheduler, args.workers) as executor:
+            print(f'{PROG}: {study.runs} runs of {study.scenario} in chunks of '
+                  f'{study.chunk_size} on {executor.description} -> {output}', file=sys.stderr)
+            outcome = sweep(study, output, executor, csv=args.csv,
+                            figures=not args.no_figures, progress=not args.no_progress)
+    except (ValueError, OSError) as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 1
+    if outcome.reused:
+        print(f'{PROG}: resumed: {outcome.reused} chunks were already done, {outcome.computed} '
+              f'computed now', file=sys.stderr)
+    for line in report_lines(outcome.summary):
+        print(line)
+    print(f'{PROG}: wrote {outcome.output}', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,462 @@
+"""
+Study files: a base scenario, the parameters to vary and how to sample them (docs/studies.md).
+
+A study is plain YAML, read by :func:`load_study` into a :class:`Study` (every key checked, with
+the reason of a refusal). :meth:`Study.samples` draws the table of varied values, one row per
+run, from the study's seed alone (grid or Monte-Carlo; a Monte-Carlo parameter's values depend
+on the seed and its name, not on the order of the file), so a resumed or distributed study
+sees the same runs; :meth:`Study.scenario_for` builds run i's :class:`..scenarios.Scenario`.
+
+Parameter names (:data:`ARM_PARAMETERS`, :data:`JOINT_PARAMETERS`): the plant's data are
+*factors* of the base scenario's value (``mass_1: {range: [0.7, 1.3]}`` is +-30 % on link 1's
+mass); everything else is an absolute value in SI units (``d_max`` N m, ``offset_x`` m,
+``lam_x`` 1/s, ...), ``seed`` an integer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from dataclasses import field
+from dataclasses import replace
+import hashlib
+import itertools
+import json
+import math
+from pathlib import Path
+from typing import Any
+import zlib
+
+import numpy as np
+from robust_adaptive_control.batch.batch_runs import BATCHED_LAWS
+from robust_adaptive_control.control.cartesian import CartesianGains
+from robust_adaptive_control.control.mrac import MracGains
+from robust_adaptive_control.control.pd import PdArmGains
+from robust_adaptive_control.control.pd import PdJointGains
+from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.scenarios import get_scenario
+from robust_adaptive_control.scenarios import Scenario
+from robust_adaptive_control.studies.results import scalar_metric_names
+import yaml
+
+SAMPLINGS = ('monte_carlo', 'grid')
+STATISTICS = ('max', 'p50', 'p90', 'p95', 'p99', 'mean')
+KINDS = ('range', 'values', 'integers')
+MAX_RUNS = 10_000_000
+
+_ARM_PLANT = {f'{what}_{i + 1}': (field_name, i) for what, field_name in
+              (('mass', 'masses'), ('inertia', 'inertias'), ('friction', 'friction'))
+              for i in range(3)}
+_JOINT_PLANT = {name: (name, None) for name in ('alpha0', 'alpha1', 'beta', 'f_v', 'f_c')}
+_RUN = ('d_max', 'seed')
+_ARM_RUN = ('offset_x', 'offset_y', 'q3_0')
+_JOINT_RUN = ('th0', 'w0')
+# gain parameter -> (gains field, element index or None for a scalar, or 'all' for every element)
+_CARTESIAN_GAINS = {'lam_x': ('lam', 0), 'lam_y': ('lam', 1), 'k_x': ('k', 0), 'k_y': ('k', 1),
+                    'gamma': ('gamma', 'all'), 'sigma': ('sigma', None), 'eps': ('eps', None),
+                    'torque_limit': ('torque_limit', None),
+                    **{f'gamma_{i}': ('gamma', i) for i in range(5)}}
+_PD_ARM_GAINS = {name: _CARTESIAN_GAINS[name] for name in
+                 ('lam_x', 'lam_y', 'k_x', 'k_y', 'torque_limit')}
+_MRAC_GAINS = {'gamma': ('gamma', 'all'), 'f_max': ('f_max', None), 'phi': ('phi', None),
+               'a0': ('a0', None), 'a1': ('a1', None), 'b': ('b', None),
+               'torque_limit': ('torque_limit', None),
+               **{f'gamma_{i}': ('gamma', i) for i in range(3)}}
+_PD_JOINT_GAINS = {name: (name, None) for name in ('kp', 'kd', 'a0', 'a1', 'b', 'torque_limit')}
+GAINS = {('arm', 'cartesian'): (CartesianGains, _CARTESIAN_GAINS),
+         ('arm', 'pd'): (PdArmGains, _PD_ARM_GAINS),
+         ('joint', 'mrac'): (MracGains, _MRAC_GAINS),
+         ('joint', 'pd'): (PdJointGains, _PD_JOINT_GAINS)}
+ARM_PARAMETERS = (*_ARM_PLANT, *_RUN, *_ARM_RUN, *_CARTESIAN_GAINS)
+JOINT_PARAMETERS = (*_JOINT_PLANT, *_RUN, *_JOINT_RUN, *_MRAC_GAINS, 'kp', 'kd')
+DEFAULT_OBJECTIVE = {'arm': 'error_rms_after_2s', 'joint': 'error_rms_after_20s'}
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """
+    One varied parameter.
+
+    :param name: its name (:data:`ARM_PARAMETERS` / :data:`JOINT_PARAMETERS`).
+    :param kind: ``range`` (uniform in [low, high]; a grid takes ``points`` values), ``values``
+        (one of a list) or ``integers`` (an integer in [low, high]).
+    :param low: lower bound (range, integers).
+    :param high: upper bound (range, integers).
+    :param values: the list (values).
+    :param points: grid points of a range (>= 2), None outside a grid.
+    """
+
+    name: str
+    kind: str
+    low: float = math.nan
+    high: float = math.nan
+    values: tuple[float, ...] = ()
+    points: int | None = None
+
+    def grid(self) -> np.ndarray:
+        """The grid values of this parameter."""
+        if self.kind == 'values':
+            return np.asarray(self.values, dtype=float)
+        if self.kind == 'integers':
+            return np.arange(int(self.low), int(self.high) + 1, dtype=float)
+        if self.points is None:
+            raise ValueError(f'parameter {self.name!r}: a grid over a range needs "points"')
+        return np.linspace(self.low, self.high, self.points)
+
+    def draw(self, rng: np.random.Generator, runs: int) -> np.ndarray:
+        """``runs`` Monte-Carlo samples of this parameter."""
+        if self.kind == 'values':
+            return rng.choice(np.asarray(self.values, dtype=float), runs)
+        if self.kind == 'integers':
+            return rng.integers(int(self.low), int(self.high), runs, endpoint=True).astype(float)
+        return rng.uniform(self.low, self.high, runs)
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """
+    The ``tune:`` section: which gains to tune and against what.
+
+    :param parameters: the gains to search, with their ranges (gain parameters only).
+    :param trials: optimiser trials (>= 1).
+    :param statistic: what of the objective over the uncertainty set is minimised: ``max``
+        (the worst case), ``p50`` .. ``p99`` or ``mean``.
+    :param torque_limit: every run's peak torque must stay at or below it (N m).
+    :param seed: the optimiser's seed.
+    """
+
+    parameters: tuple[Parameter, ...]
+    trials: int = 30
+    statistic: str = 'max'
+    torque_limit: float = 50.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Study:
+    """
+    A checked study file.
+
+    :param name: the study's name (file names, the progress bar).
+    :param scenario: the base scenario's name (:func:`..scenarios.scenario_names`).
+    :param sampling: ``monte_carlo`` or ``grid``.
+    :param runs: number of runs (Monte-Carlo; a grid's is the product of its axes).
+    :param seed: the sampling seed.
+    :param parameters: the varied parameters, in file order.
+    :param fixed: parameter values applied to every run before the varied ones.
+    :param duration: simulated time per run (s); None for the scenario's.
+    :param chunk_size: runs per task (a task is the unit that is distributed and resumed).
+    :param objective: the metric whose largest value is the worst case.
+    :param heatmap: the two parameters of the heat map; None for the first two.
+    :param tune: the ``tune:`` section, or None.
+    :param source: the file's mapping as read (kept in the output folder).
+    """
+
+    name: str
+    scenario: str
+    sampling: str
+    runs: int
+    seed: int
+    parameters: tuple[Parameter, ...]
+    fixed: Mapping[str, float] = field(default_factory=dict)
+    duration: float | None = None
+    chunk_size: int = 100
+    objective: str = ''
+    heatmap: tuple[str, str] | None = None
+    tune: TuneSpec | None = None
+    source: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def base(self) -> Scenario:
+        """The base scenario (duration as studied)."""
+        base = get_scenario(self.scenario)
+        return base if self.duration is None else replace(base, duration=self.duration)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The varied parameters' names."""
+        return tuple(p.name for p in self.parameters)
+
+    def fingerprint(self) -> str:
+        """A hash of what decides the runs and their results (not the tuning section)."""
+        decisive = {k: v for k, v in self.source.items() if k not in ('tune', 'heatmap')}
+        decisive['order'] = list(self.names)  # a grid's run order follows the file's order
+        text = json.dumps(decisive, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def samples(self) -> dict[str, np.ndarray]:
+        """The varied values of every run, ``{name: array (runs,)}``, from the seed alone."""
+        if self.sampling == 'grid':
+            axes = [p.grid() for p in self.parameters]
+            rows = np.array(list(itertools.product(*axes)), dtype=float).reshape(
+                -1, len(axes))
+            return {name: rows[:, i].copy() for i, name in enumerate(self.names)}
+        # One stream per parameter, from the seed and its name: the file's order does not matter.
+        return {p.name: p.draw(np.random.default_rng([self.seed, zlib.crc32(p.name.encode())]),
+                               self.runs) for p in self.parameters}
+
+    def scenario_for(self, values: Mapping[str, float]) -> Scenario:
+        """The run with these varied values (on top of ``fixed``), validated by the law."""
+        return apply(self.base, {**self.fixed, **values})
+
+
+def _number(study: str, where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
+            value):
+        raise ValueError(f'study {study!r}: {where} must be a finite number (got {value!r})')
+    return float(value)
+
+
+def _parameter(study: str, name: str, spec: Any, model: str, sampling: str,
+               allowed: tuple[str, ...]) -> Parameter:
+    if name not in allowed:
+        raise ValueError(f'study {study!r}: unknown parameter {name!r} for the {model}; choose '
+                         f'from {", ".join(allowed)}')
+    if not isinstance(spec, Mapping):
+        raise ValueError(f'study {study!r}: parameter {name!r} needs a mapping such as '
+                         f'{{range: [low, high]}} (got {spec!r})')
+    kinds = [k for k in KINDS if k in spec]
+    extra = set(spec) - {*KINDS, 'points'}
+    if len(kinds) != 1 or extra:
+        raise ValueError(f'study {study!r}: parameter {name!r} takes exactly one of '
+                         f'{", ".join(KINDS)} (and "points" for a grid range); got '
+                         f'{sorted(spec)}')
+    kind = kinds[0]
+    body = spec[kind]
+    if not isinstance(body, (list, tuple)) or not body:
+        raise ValueError(f'study {study!r}: {name}.{kind} must be a non-empty list')
+    where = f'{name}.{kind}'
+    if kind == 'values':
+        values = tuple(_number(study, where, v) for v in body)
+        return Parameter(name, kind, values=values)
+    if len(body) != 2:
+        raise ValueError(f'study {study!r}: {where} must be [low, high] (got {body!r})')
+    low, high = (_number(study, where, v) for v in body)
+    if not low <= high:
+        raise ValueError(f'study {study!r}: {where} needs low <= high (got {low}, {high})')
+    if kind == 'integers' and (low != int(low) or high != int(high)):
+        raise ValueError(f'study {study!r}: {where} bounds must be integers')
+    points = spec.get('points')
+    if points is not None and (isinstance(points, bool) or not isinstance(points, int)
+                               or points < 2):
+        raise ValueError(f'study {study!r}: {name}.points must be an integer >= 2 '
+                         f'(got {points!r})')
+    if sampling == 'grid' and kind == 'range' and points is None:
+        raise ValueError(f'study {study!r}: a grid over the range of {name!r} needs "points"')
+    return Parameter(name, kind, low, high, points=points)
+
+
+def _parameters(study: str, section: Any, what: str, model: str, sampling: str,
+                allowed: tuple[str, ...]) -> tuple[Parameter, ...]:
+    if not isinstance(section, Mapping) or not section:
+        raise ValueError(f'study {study!r}: "{what}" must be a non-empty mapping of parameter '
+                         f'names to their ranges')
+    return tuple(_parameter(study, str(k), v, model, sampling, allowed)
+                 for k, v in section.items())
+
+
+def allowed_parameters(scenario: Scenario) -> tuple[str, ...]:
+    """The parameter names a study of this scenario may vary."""
+    _, gains = GAINS[(scenario.model, scenario.law)]
+    if scenario.model == 'arm':
+        return (*_ARM_PLANT, *_RUN, *_ARM_RUN, *gains)
+    return (*_JOINT_PLANT, *_RUN, *_JOINT_RUN, *gains)
+
+
+def gain_parameters(scenario: Scenario) -> tuple[str, ...]:
+    """The gain parameter names of this scenario's law."""
+    return tuple(GAINS[(scenario.model, scenario.law)][1])
+
+
+_KEYS = {'name', 'scenario', 'sampling', 'runs', 'seed', 'parameters', 'fixed', 'duration',
+         'chunk_size', 'objective', 'heatmap', 'tune'}
+_TUNE_KEYS = {'parameters', 'trials', 'statistic', 'torque_limit', 'seed'}
+
+
+def parse_study(data: Any, default_name: str = 'study') -> Study:
+    """
+    Check a study mapping (a parsed YAML file) and return the :class:`Study`.
+
+    :raises ValueError: any key that is missing, unknown or out of range, with the reason.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(f'a study file holds a mapping (got {type(data).__name__})')
+    name = str(data.get('name', default_name))
+    unknown = set(data) - _KEYS
+    if unknown:
+        raise ValueError(f'study {name!r}: unknown keys {sorted(unknown)}; allowed: '
+                         f'{", ".join(sorted(_KEYS))}')
+    if 'scenario' not in data:
+        raise ValueError(f'study {name!r}: "scenario" (the base scenario) is missing')
+    base = get_scenario(str(data['scenario']))
+    if base.law not in BATCHED_LAWS or base.failure is not None:
+        raise ValueError(f'study {name!r}: scenario {base.name!r} (law {base.law!r}) cannot be '
+                         f'batched; studies cover the laws {", ".join(BATCHED_LAWS)}')
+    sampling = str(data.get('sampling', 'monte_carlo'))
+    if sampling not in SAMPLINGS:
+        raise ValueError(f'study {name!r}: sampling must be one of {", ".join(SAMPLINGS)} '
+                         f'(got {sampling!r})')
+    allowed = allowed_parameters(base)
+    parameters = _parameters(name, data.get('parameters'), 'parameters', base.model, sampling,
+                             allowed)
+    if sampling == 'grid':
+        if 'runs' in data:
+            raise ValueError(f'study {name!r}: a grid has as many runs as points; drop "runs"')
+        runs = math.prod(len(p.grid()) for p in parameters)
+    else:
+        runs = data.get('runs')
+        if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+            raise ValueError(f'study {name!r}: "runs" must be an integer in 1 .. {MAX_RUNS} '
+                             f'(got {runs!r})')
+    if runs > MAX_RUNS:
+        raise ValueError(f'study {name!r}: {runs} runs is more than {MAX_RUNS}')
+    seed = data.get('seed', 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f'study {name!r}: "seed" must be a non-negative integer (got {seed!r})')
+    chunk = data.get('chunk_size', 100)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f'study {name!r}: "chunk_size" must be a positive integer '
+                         f'(got {chunk!r})')
+    fixed_section = data.get('fixed', {}) or {}
+    if not isinstance(fixed_section, Mapping):
+        raise ValueError(f'study {name!r}: "fixed" must map parameter names to values')
+    fixed = {}
+    for key, value in fixed_section.items():
+        if key not in allowed:
+            raise ValueError(f'study {name!r}: unknown fixed parameter {key!r}; choose from '
+                             f'{", ".join(allowed)}')
+        fixed[str(key)] = _number(name, f'fixed.{key}', value)
+    duration = data.get('duration')
+    if duration is not None:
+        duration = _number(name, 'duration', duration)
+        if duration <= 0.0:
+            raise ValueError(f'study {name!r}: "duration" must be positive (got {duration} s)')
+    objective = str(data.get('objective', DEFAULT_OBJECTIVE[base.model]))
+    if objective not in scalar_metric_names(base.model):
+        raise ValueError(f'study {name!r}: objective {objective!r} is not a metric of the '
+                         f'{base.model}; choose from {", ".join(scalar_metric_names(base.model))}')
+    names = [p.name for p in parameters]
+    heatmap = data.get('heatmap')
+    if heatmap is not None:
+        if (not isinstance(heatmap, (list, tuple)) or len(heatmap) != 2
+                or any(h not in names for h in heatmap) or heatmap[0] == heatmap[1]):
+            raise ValueError(f'study {name!r}: "heatmap" must name two different varied '
+                             f'parameters (got {heatmap!r})')
+        heatmap = (str(heatmap[0]), str(heatmap[1]))
+    study = Study(name=name, scenario=base.name, sampling=sampling, runs=int(runs), seed=seed,
+                  parameters=parameters, fixed=fixed, duration=duration, chunk_size=chunk,
+                  objective=objective, heatmap=heatmap,
+                  tune=_tune(name, data.get('tune'), base), source=dict(data))
+    build_law(study.scenario_for(first_values(study)))  # the plant and the law accept run 0
+    return study
+
+
+def first_values(study: Study) -> dict[str, float]:
+    """The values of run 0 (to check that the law accepts a run before any is started)."""
+    return {p.name: float(p.grid()[0] if p.kind != 'range' else p.low)
+            for p in study.parameters}
+
+
+def _tune(name: str, section: Any, base: Scenario) -> TuneSpec | None:
+    if section is None:
+        return None
+    if not isinstance(section, Mapping):
+        raise ValueError(f'study {name!r}: "tune" must be a mapping')
+    unknown = set(section) - _TUNE_KEYS
+    if unknown:
+        raise ValueError(f'study {name!r}: unknown tune keys {sorted(unknown)}; allowed: '
+                         f'{", ".join(sorted(_TUNE_KEYS))}')
+    gains = gain_parameters(base)
+    parameters = _parameters(name, section.get('parameters'), 'tune.parameters', base.model,
+                             'monte_carlo', tuple(g for g in gains if g != 'torque_limit'))
+    trials = section.get('trials', 30)
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ValueError(f'study {name!r}: tune.trials must be a positive integer '
+                         f'(got {trials!r})')
+    statistic = str(section.get('statistic', 'max'))
+    if statistic not in STATISTICS:
+        raise ValueError(f'study {name!r}: tune.statistic must be one of '
+                         f'{", ".join(STATISTICS)} (got {statistic!r})')
+    limit = _number(name, 'tune.torque_limit', section.get('torque_limit', 50.0))
+    if limit <= 0.0:
+        raise ValueError(f'study {name!r}: tune.torque_limit must be positive (got {limit})')
+    seed = section.get('seed', 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f'study {name!r}: tune.seed must be a non-negative integer')
+    return TuneSpec(parameters, trials, statistic, limit, seed)
+
+
+def load_study(path: str | Path) -> Study:
+    """
+    Read and check a study file.
+
+    :raises ValueError: the file cannot be read, is not YAML, or does not check out.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise ValueError(f'cannot read the study file {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f'the study file {path} is not valid YAML: {exc}') from None
+    return parse_study(data, default_name=path.stem)
+
+
+def apply(base: Scenario, values: Mapping[str, float]) -> Scenario:
+    """
+    The base scenario with the named values applied (plant data as factors).
+
+    :raises ValueError: an unknown name, or values the plant or the law refuse.
+    """
+    changes: dict[str, Any] = {}
+    real = base.real
+    gains_type, gain_map = GAINS[(base.model, base.law)]
+    gains = base.gains if base.gains is not None else gains_type()
+    gain_changes: dict[str, Any] = {}
+    plant = _ARM_PLANT if base.model == 'arm' else _JOINT_PLANT
+    plant_changes: dict[str, Any] = {}
+    for name, value in values.items():
+        value = float(value)
+        if name in plant:
+            field_name, index = plant[name]
+            current = plant_changes.get(field_name, getattr(real, field_name))
+            if index is None:
+                plant_changes[field_name] = current * value
+            else:
+                current = list(current) if current else [0.0] * 3
+                current[index] = current[index] * value
+                plant_changes[field_name] = tuple(current)
+        elif name == 'd_max':
+            changes['d_max'] = value
+        elif name == 'seed':
+            if value != int(value) or value < 0:
+                raise ValueError(f'seed must be a non-negative integer (got {value})')
+            changes['seed'] = int(value)
+        elif name in ('offset_x', 'offset_y'):
+            offset = list(changes.get('initial_offset', base.initial_offset))
+            offset[0 if name == 'offset_x' else 1] = value
+            changes['initial_offset'] = tuple(offset)
+        elif name == 'q3_0':
+            changes['q3_0'] = value
+        elif name in ('th0', 'w0'):
+            x0 = list(changes.get('joint_initial', base.joint_initial))
+            x0[0 if name == 'th0' else 1] = value
+            changes['joint_initial'] = tuple(x0)
+        elif name in gain_map:
+            field_name, index = gain_map[name]
+            if index is None:
+                gain_changes[field_name] = value
+            else:
+                current = list(gain_changes.get(field_name, getattr(gains, field_name)))
+                if index == 'all':
+                    current = [value] * len(current)
+                else:
+                    current[index] = value
+                gain_changes[field_name] = tuple(current)
+        else:
+            raise ValueError(f'unknown study parameter {name!r}')
+    if plant_changes:
+        changes['real'] = replace(real, **plant_changes)
+    if gain_changes:
+        changes['gains'] = replace(gains, **gain_changes)
+    return replace(base, **changes)

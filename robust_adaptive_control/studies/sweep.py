@@ -1,0 +1,302 @@
+"""
+Run a study: its runs in chunks, on this machine's cores or on a Dask cluster, resumably.
+
+:func:`run_chunk` is the unit of work: the study (as its plain mapping), the first run index
+and the chunk's varied values in, the chunk's results table out; it runs the chunk's scenarios
+through :func:`..batch.batch_runs.run_batch`. :class:`Executor` hands chunks to Dask
+(``distributed``): a :class:`distributed.LocalCluster` with one single-threaded worker process
+per core by default, or an existing scheduler (``tcp://HOST:PORT``) with no change to the
+study; ``workers=0`` runs the chunks in this process. A worker that dies takes no result with it:
+the scheduler runs its chunk again elsewhere, and the driver writes a chunk only once it has its
+table.
+
+:func:`sweep` keeps every finished chunk as ``<output>/chunks/chunk_NNNNNN.parquet`` as it
+arrives: a study interrupted at any point continues where it stopped (the chunk files that are
+there are not computed again; a study file that changed is refused, not mixed in). At the end:
+``results.parquet`` (and ``results.csv`` on request), ``summary.json``, ``summary.md`` and the
+figures (:mod:`.study_figures`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from collections.abc import Iterator
+from collections.abc import Mapping
+from dataclasses import dataclass
+import json
+import logging
+import os
+from pathlib import Path
+import shutil
+import sys
+from typing import Any
+
+import numpy as np
+from robust_adaptive_control.batch.batch_runs import run_batch
+from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.studies import results as res
+from robust_adaptive_control.studies.study import parse_study
+from robust_adaptive_control.studies.study import Study
+from robust_adaptive_control.studies.summary import summarize
+from robust_adaptive_control.studies.summary import summary_markdown
+
+REFUSED = 'refused'
+MANIFEST = 'study.json'
+CHUNKS = 'chunks'
+
+
+def chunk_columns(study: Study) -> list[str]:
+    """Every column of a results table, in order."""
+    return [res.RUN, *study.names, res.DIVERGED, REFUSED,
+            *res.scalar_metric_names(study.base.model)]
+
+
+def run_chunk(source: Mapping[str, Any], start: int, values: Mapping[str, np.ndarray],
+              fixed: Mapping[str, float] | None = None) -> res.Table:
+    """
+    Run one chunk of a study and return its table.
+
+    :param source: the study's mapping (as in the file); checked again here, on the worker.
+    :param start: the run index of the chunk's first row.
+    :param values: the varied values of the chunk's runs, ``{name: array}``.
+    :param fixed: values applied to every run on top of the study's own ``fixed`` (the gains
+        of a tuning trial); None for none.
+    :return: the table, one row per run. A run whose values the plant or the law refuse
+        (an unstable gain at this dt, say) gets the reason in ``refused`` and NaN metrics.
+    """
+    study = parse_study(source)
+    count = len(next(iter(values.values()))) if values else 0
+    extra = dict(fixed or {})
+    scenarios, reasons = [], []
+    for i in range(count):
+        try:
+            scenario = study.scenario_for({**extra, **{k: float(v[i]) for k, v in values.items()}})
+            build_law(scenario)
+        except ValueError as exc:
+            scenarios.append(None)
+            reasons.append(str(exc))
+            continue
+        scenarios.append(scenario)
+        reasons.append('')
+    batch = run_batch([s for s in scenarios if s is not None])
+    results = iter(zip(batch.metrics, batch.diverged, strict=True))
+    names = res.scalar_metric_names(study.base.model)
+    rows = []
+    for i, scenario in enumerate(scenarios):
+        row: dict[str, Any] = {res.RUN: start + i, REFUSED: reasons[i]}
+        row.update({k: float(v[i]) for k, v in values.items()})
+        if scenario is None:
+            row[res.DIVERGED] = False
+            row.update(dict.fromkeys(names, float('nan')))
+        else:
+            metrics, bad = next(results)
+            row[res.DIVERGED] = bool(bad)
+            row.update(res.flatten(metrics))
+        rows.append(row)
+    table = res.rows_to_table(rows, chunk_columns(study))
+    table[res.RUN] = table[res.RUN].astype(np.int64)
+    table[res.DIVERGED] = table[res.DIVERGED].astype(bool)
+    table[REFUSED] = np.asarray([str(r) for r in table[REFUSED]], dtype=object)
+    return table
+
+
+def chunk_bounds(study: Study) -> list[tuple[int, int]]:
+    """``(start, stop)`` run indices of every chunk."""
+    size = study.chunk_size
+    return [(start, min(start + size, study.runs)) for start in range(0, study.runs, size)]
+
+
+class Executor:
+    """
+    Where chunks run: in this process, on a local Dask cluster, or on a given scheduler.
+
+    :param scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler; None for a local one.
+    :param workers: local worker processes (one thread each); None for one per core; 0 runs
+        the chunks in this process without Dask. Ignored with ``scheduler``.
+    """
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+        if workers is not None and workers < 0:
+            raise ValueError(f'workers must be >= 0 (got {workers})')
+        self.scheduler = scheduler
+        self.workers = (os.cpu_count() or 1) if workers is None else workers
+        self.client: Any = None
+        self._cluster: Any = None
+
+    @property
+    def description(self) -> str:
+        """Where the chunks run, in words."""
+        if self.scheduler:
+            return f'Dask scheduler {self.scheduler}'
+        if self.workers == 0:
+            return 'this process'
+        return f'local Dask cluster, {self.workers} worker process(es)'
+
+    def __enter__(self) -> Executor:
+        if self.scheduler is None and self.workers == 0:
+            return self
+        from distributed import Client
+        from distributed import LocalCluster
+        try:
+            if self.scheduler is not None:
+                self.client = Client(self.scheduler, timeout='20s')
+            else:
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                             processes=True, dashboard_address=None,
+                                             silence_logs=logging.ERROR)
+                self.client = Client(self._cluster)
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f'cannot reach the Dask scheduler {self.scheduler}: {exc}'
+                             ) from None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self.client = self._cluster = None
+
+    def map(self, fn: Callable[..., res.Table], jobs: list[tuple[Any, ...]],
+            keys: list[str]) -> Iterator[tuple[int, res.Table]]:
+        """Run ``fn(*job)`` for every job; yield ``(job index, table)`` as each finishes."""
+        if self.client is None:
+            for i, job in enumerate(jobs):
+                yield i, fn(*job)
+            return
+        from distributed import as_completed
+        futures = [self.client.submit(fn, *job, key=key, pure=False)
+                   for job, key in zip(jobs, keys, strict=True)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for future in as_completed(futures):
+                yield index[future.key], future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+@dataclass
+class SweepOutcome:
+    """
+    What :func:`sweep` did.
+
+    :param table: the results table, sorted by run.
+    :param summary: the summary (:func:`.summarize`).
+    :param output: the output folder.
+    :param reused: chunks found finished in the folder (a resumed study).
+    :param computed: chunks computed now.
+    """
+
+    table: res.Table
+    summary: dict[str, Any]
+    output: Path
+    reused: int
+    computed: int
+
+
+def _manifest(study: Study) -> dict[str, Any]:
+    return {'fingerprint': study.fingerprint(), 'runs': study.runs,
+            'chunk_size': study.chunk_size, 'study': study.source}
+
+
+def prepare_output(study: Study, output: Path) -> None:
+    """
+    Create the output folder, or check that it holds this same study (to resume it).
+
+    :raises ValueError: the folder holds another study's results, or is not a study folder.
+    """
+    manifest = output / MANIFEST
+    if output.exists():
+        if not manifest.is_file():
+            if any(output.iterdir()):
+                raise ValueError(f'{output} exists and is not a study folder; choose another '
+                                 f'--output')
+        else:
+            try:
+                old = json.loads(manifest.read_text(encoding='utf-8'))
+            except (OSError, ValueError) as exc:
+                raise ValueError(f'cannot read {manifest}: {exc}') from None
+            if old.get('fingerprint') != study.fingerprint():
+                raise ValueError(f'{output} holds the results of another study (the study file '
+                                 f'changed); choose another --output or remove the folder')
+    (output / CHUNKS).mkdir(parents=True, exist_ok=True)
+    manifest.write_text(json.dumps(_manifest(study), indent=2, default=str) + '\n',
+                        encoding='utf-8')
+
+
+def chunk_path(output: Path, index: int) -> Path:
+    """Where chunk ``index`` is kept."""
+    return output / CHUNKS / f'chunk_{index:06d}.parquet'
+
+
+def _progress(study: Study, done: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+    return tqdm(total=study.runs, initial=done, unit='run', desc=study.name, disable=not enabled,
+                file=sys.stderr, dynamic_ncols=True)
+
+
+def evaluate(study: Study, executor: Executor, *, fixed: Mapping[str, float] | None = None,
+             skip: Mapping[int, res.Table] | None = None,
+             on_chunk: Callable[[int, res.Table], None] | None = None,
+             progress: bool = False) -> res.Table:
+    """
+    Every run of the study, through the executor; the chunks in ``skip`` are taken as given.
+
+    :param fixed: values applied to every run (a tuning trial's gains).
+    :param on_chunk: called with (chunk index, table) as each new chunk arrives.
+    :param progress: show a progress bar with the rate and the time left (stderr).
+    """
+    samples = study.samples()
+    bounds = chunk_bounds(study)
+    tables = dict(skip or {})
+    todo = [i for i in range(len(bounds)) if i not in tables]
+    jobs = [(study.source, bounds[i][0], {k: v[slice(*bounds[i])] for k, v in samples.items()},
+             dict(fixed or {})) for i in todo]
+    tag = f'{study.fingerprint()}-{abs(hash(json.dumps(dict(fixed or {}), sort_keys=True)))}'
+    keys = [f'chunk-{tag}-{i}' for i in todo]
+    done_runs = sum(len(t[res.RUN]) for t in tables.values())
+    with _progress(study, done_runs, progress) as bar:
+        for j, table in executor.map(run_chunk, jobs, keys):
+            i = todo[j]
+            tables[i] = table
+            if on_chunk is not None:
+                on_chunk(i, table)
+            bar.update(len(table[res.RUN]))
+    return res.concat([tables[i] for i in sorted(tables)])
+
+
+def sweep(study: Study, output: Path, executor: Executor, *, csv: bool = False,
+          figures: bool = True, progress: bool = True) -> SweepOutcome:
+    """
+    Run (or resume) the study into ``output`` and write its results, summary and figures.
+
+    :raises ValueError: the output folder holds another study.
+    """
+    output = Path(output)
+    prepare_output(study, output)
+    bounds = chunk_bounds(study)
+    finished = {i: res.read_parquet(chunk_path(output, i)) for i in range(len(bounds))
+                if chunk_path(output, i).is_file()}
+
+    def keep(i: int, table: res.Table) -> None:
+        res.write_parquet(table, chunk_path(output, i))
+
+    table = evaluate(study, executor, skip=finished, on_chunk=keep, progress=progress)
+    res.write_parquet(table, output / 'results.parquet')
+    if csv:
+        res.write_csv(table, output / 'results.csv')
+    summary = summarize(study, table)
+    summary['executor'] = executor.description
+    (output / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+    (output / 'summary.md').write_text(summary_markdown(summary), encoding='utf-8')
+    if figures:
+        from robust_adaptive_control.studies.study_figures import draw_figures
+        summary['figures'] = [str(p.relative_to(output))
+                              for p in draw_figures(study, table, output / 'figures')]
+    return SweepOutcome(table, summary, output, len(finished), len(bounds) - len(finished))
+
+
+def remove_chunks(output: Path) -> None:
+    """Forget the finished chunks of a study folder (to start it again)."""
+    shutil.rmtree(Path(output) / CHUNKS, ignore_errors=True)

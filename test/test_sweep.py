@@ -1,6 +1,8 @@
 """
-Sweeps: results and summary files, resuming, refusals, and Dask (a local cluster, a scheduler
-and workers started as processes, a worker killed mid-study) giving the local results bit for bit.
+Sweeps: results and summary files, resuming, refusals, and Dask giving the local results.
+
+Dask: a local cluster, then a scheduler and workers started as processes with a worker killed
+mid-study; both give the in-process results bit for bit.
 """
 
 import json
@@ -159,8 +161,7 @@ def test_runs_the_law_refuses_get_the_reason_and_the_others_run(tmp_path):
 
 @pytest.mark.slow
 def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(arm_local, tmp_path):
-    """The sweep command on a LocalCluster of 2 worker processes (its own process: the cluster's
-    helpers end with it)."""
+    """Run the sweep command on a LocalCluster of 2 workers, in its own process (as a user)."""
     study, reference = arm_local
     study_file = tmp_path / 'study.yaml'
     study_file.write_text(yaml.safe_dump(ARM))

@@ -118,6 +118,8 @@ class DemoOptions:
         (:mod:`.idle_spin`) while the run lasts.
     :param view_port: serve the live view (the viewer node) on ``ws://127.0.0.1:<port>``
         (0: any free port); None: no viewer.
+    :param controller_params: a parameter file for the controller on top of its config file
+        (the gains ``tune`` writes), or None.
     """
 
     scenario: DemoScenario
@@ -133,6 +135,7 @@ class DemoOptions:
     stall: StallPlan | None = None
     idle_spin: bool = True
     view_port: int | None = None
+    controller_params: Path | None = None
 
     @property
     def mode(self) -> str:
@@ -143,6 +146,12 @@ class DemoOptions:
     def run_time(self) -> float:
         """Simulation time until the trajectory node exits (s)."""
         return self.duration + SETTLE_TIME
+
+    def params_files(self, node: str) -> tuple[Path, ...]:
+        """Parameter files of ``node`` read after its config file."""
+        if node == 'controller' and self.controller_params is not None:
+            return (self.controller_params,)
+        return ()
 
     def parameters(self) -> dict[str, dict[str, Any]]:
         """Per node, the parameters on top of its config file (recorder output included)."""
@@ -250,7 +259,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--view-port', type=int, metavar='PORT', default=DEFAULT_VIEW_PORT,
                         help='port of the live view (default: %(default)s; 0: any free port, '
                              'logged in viewer.log)')
+    parser.add_argument('--controller-params', type=Path, metavar='FILE',
+                        help='a ROS parameter file for the controller, read after its config '
+                        'file (e.g. the tuned gains that `tune` writes)')
     return parser
+
+
+def check_params_file(path: Path) -> Path:
+    """
+    Check that ``path`` is a ROS 2 parameter file and return it, resolved.
+
+    The file is a YAML mapping of node names to mappings with ``ros__parameters``.
+
+    :raises ValueError: unreadable, not YAML, or not that shape, with the reason.
+    """
+    import yaml
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise ValueError(f'cannot read {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f'{path} is not valid YAML: {exc}') from None
+    if not isinstance(data, dict) or not data or not all(
+            isinstance(v, dict) and isinstance(v.get('ros__parameters'), dict)
+            for v in data.values()):
+        raise ValueError(f'{path} is not a ROS 2 parameter file: expected '
+                         f'"<node>: {{ros__parameters: {{...}}}}"')
+    return path.resolve()
 
 
 def parse_options(argv: list[str] | None) -> DemoOptions:
@@ -305,6 +340,12 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
         if not 0 <= args.view_port <= 65535:
             parser.error(f'--view-port must be in 0..65535 (got {args.view_port})')
         view_port = args.view_port
+    controller_params = None
+    if args.controller_params is not None:
+        try:
+            controller_params = check_params_file(args.controller_params)
+        except ValueError as err:
+            parser.error(f'--controller-params: {err}')
     output = args.output if args.output is not None else default_output()
     if output.exists():
         parser.error(f'the run folder {output} exists already: choose another --output')
@@ -312,4 +353,5 @@ def parse_options(argv: list[str] | None) -> DemoOptions:
                        lockstep=args.lockstep, composed=args.composed, output=output,
                        figures=not args.no_figures, realtime=realtime, domain_id=domain,
                        clock_period=args.clock_period, thresholds=thresholds, stall=stall,
-                       idle_spin=not args.no_idle_spin, view_port=view_port)
+                       idle_spin=not args.no_idle_spin, view_port=view_port,
+                       controller_params=controller_params)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from collections.abc import Mapping
+from collections.abc import Sequence
 import os
 from pathlib import Path
 import re
@@ -57,9 +58,12 @@ def _yaml_retypes(text: str) -> bool:
         return True
 
 
-def ros_arguments(node: str, overrides: Mapping[str, Any]) -> list[str]:
-    """``--ros-args --params-file config/<node>.yaml -p name:=value ...``."""
+def ros_arguments(node: str, overrides: Mapping[str, Any],
+                  params_files: Sequence[Path] = ()) -> list[str]:
+    """``--ros-args --params-file config/<node>.yaml [--params-file F ...] -p name:=value ...``."""
     args = ['--ros-args', '--params-file', str(config_file(node))]
+    for path in params_files:
+        args += ['--params-file', str(path)]
     for name, value in overrides.items():
         args += ['-p', f'{name}:={format_parameter(value)}']
     return args

@@ -224,7 +224,8 @@ class ProcessRun:
         self.result.stall = stall.to_dict()
 
     def _launch(self, name: str) -> None:
-        self.procs[name] = NodeProcess(name, ros_arguments(name, self.parameters[name]),
+        args = ros_arguments(name, self.parameters[name], self.options.params_files(name))
+        self.procs[name] = NodeProcess(name, args,
                                        self.options.logs / f'{name}.log', self.env,
                                        nice=niceness(name, self.options.mode,
                                                      self.options.realtime.priority))
@@ -414,7 +415,9 @@ class ComposedRun:
     def _node(self, cls: type, name: str, context: Context, overrides: Mapping[str, Any]
               ) -> Node:
         return cls(context=context,
-                   cli_args=['--ros-args', '--params-file', str(config_file(name))],
+                   cli_args=['--ros-args', '--params-file', str(config_file(name)),
+                             *(arg for path in self.options.params_files(name)
+                               for arg in ('--params-file', str(path)))],
                    parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
     def run(self) -> RunResult:

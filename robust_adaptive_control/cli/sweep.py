@@ -24,7 +24,7 @@ PROG = 'sweep'
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line of ``sweep``."""
+    """Return the command line of ``sweep``."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0].strip())
     parser.add_argument('study', type=Path, help='the study file (YAML, docs/studies.md)')
     parser.add_argument('-o', '--output', type=Path, metavar='DIR',
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def report_lines(summary: dict) -> list[str]:
-    """The few lines printed at the end of a sweep."""
+    """Return the few lines printed at the end of a sweep."""
     lines = [f"{summary['study']}: {summary['runs']} runs of {summary['scenario']} "
              f"({summary['diverged']} diverged, {summary['refused']} refused)"]
     worst = summary.get('worst')

@@ -33,7 +33,7 @@ _JOINT = ('error_rms_after_20s', 'error_max_after_100s', 'input_peak',
 
 
 def scalar_metric_names(model: str) -> tuple[str, ...]:
-    """The metric columns of a study of the ``arm`` or the ``joint``."""
+    """Return the metric columns of a study of the ``arm`` or the ``joint``."""
     return _ARM if model == 'arm' else _JOINT
 
 
@@ -60,7 +60,7 @@ def flatten(metrics: Mapping[str, Any]) -> dict[str, float]:
 
 
 def unflatten(row: Mapping[str, float], model: str) -> dict[str, Any]:
-    """The metrics mapping of :mod:`..analysis.metrics` back from one row (for the bands)."""
+    """Return the metrics mapping of :mod:`..analysis.metrics` from one row (for the bands)."""
     def value(name: str) -> float | None:
         v = float(row[name])
         return None if math.isnan(v) else v

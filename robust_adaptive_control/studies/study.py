@@ -94,7 +94,7 @@ class Parameter:
     points: int | None = None
 
     def grid(self) -> np.ndarray:
-        """The grid values of this parameter."""
+        """Return the grid values of this parameter."""
         if self.kind == 'values':
             return np.asarray(self.values, dtype=float)
         if self.kind == 'integers':
@@ -104,7 +104,7 @@ class Parameter:
         return np.linspace(self.low, self.high, self.points)
 
     def draw(self, rng: np.random.Generator, runs: int) -> np.ndarray:
-        """``runs`` Monte-Carlo samples of this parameter."""
+        """Return ``runs`` Monte-Carlo samples of this parameter."""
         if self.kind == 'values':
             return rng.choice(np.asarray(self.values, dtype=float), runs)
         if self.kind == 'integers':
@@ -178,14 +178,14 @@ class Study:
         return tuple(p.name for p in self.parameters)
 
     def fingerprint(self) -> str:
-        """A hash of what decides the runs and their results (not the tuning section)."""
+        """Return a hash of what decides the runs and their results (not the tuning section)."""
         decisive = {k: v for k, v in self.source.items() if k not in ('tune', 'heatmap')}
         decisive['order'] = list(self.names)  # a grid's run order follows the file's order
         text = json.dumps(decisive, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def samples(self) -> dict[str, np.ndarray]:
-        """The varied values of every run, ``{name: array (runs,)}``, from the seed alone."""
+        """Return the varied values of every run, ``{name: array (runs,)}``, from the seed."""
         if self.sampling == 'grid':
             axes = [p.grid() for p in self.parameters]
             rows = np.array(list(itertools.product(*axes)), dtype=float).reshape(
@@ -196,7 +196,7 @@ class Study:
                                self.runs) for p in self.parameters}
 
     def scenario_for(self, values: Mapping[str, float]) -> Scenario:
-        """The run with these varied values (on top of ``fixed``), validated by the law."""
+        """Return the run with these varied values (on top of ``fixed``), validated by the law."""
         return apply(self.base, {**self.fixed, **values})
 
 
@@ -256,7 +256,7 @@ def _parameters(study: str, section: Any, what: str, model: str, sampling: str,
 
 
 def allowed_parameters(scenario: Scenario) -> tuple[str, ...]:
-    """The parameter names a study of this scenario may vary."""
+    """Return the parameter names a study of this scenario may vary."""
     _, gains = GAINS[(scenario.model, scenario.law)]
     if scenario.model == 'arm':
         return (*_ARM_PLANT, *_RUN, *_ARM_RUN, *gains)
@@ -264,7 +264,7 @@ def allowed_parameters(scenario: Scenario) -> tuple[str, ...]:
 
 
 def gain_parameters(scenario: Scenario) -> tuple[str, ...]:
-    """The gain parameter names of this scenario's law."""
+    """Return the gain parameter names of this scenario's law."""
     return tuple(GAINS[(scenario.model, scenario.law)][1])
 
 
@@ -352,7 +352,7 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
 
 
 def first_values(study: Study) -> dict[str, float]:
-    """The values of run 0 (to check that the law accepts a run before any is started)."""
+    """Return the values of run 0 (to check that the law accepts a run before any is started)."""
     return {p.name: float(p.grid()[0] if p.kind != 'range' else p.low)
             for p in study.parameters}
 
@@ -404,7 +404,7 @@ def load_study(path: str | Path) -> Study:
 
 def apply(base: Scenario, values: Mapping[str, float]) -> Scenario:
     """
-    The base scenario with the named values applied (plant data as factors).
+    Return the base scenario with the named values applied (plant data as factors).
 
     :raises ValueError: an unknown name, or values the plant or the law refuse.
     """

@@ -32,7 +32,8 @@ def draw_figures(study: Any, table: res.Table, folder: Path) -> list[Path]:
     keep = ~np.isnan(values)
     finite = np.isfinite(values)
     top = float(values[finite].max()) if finite.any() else 1.0
-    paths = [_scatter(study, table, values, keep, finite, top, folder / 'objective_vs_parameters.png'),
+    scatter = folder / 'objective_vs_parameters.png'
+    paths = [_scatter(study, table, values, keep, finite, top, scatter),
              _histogram(study, values, finite, folder / 'histogram.png')]
     if len(study.names) >= 2:
         paths.append(_heatmap(study, table, values, keep, folder / 'heatmap.png'))

@@ -23,7 +23,7 @@ PERCENTILES = (50, 90, 95, 99)
 
 
 def objective_values(table: res.Table, objective: str) -> np.ndarray:
-    """The objective per run: diverged runs +inf, refused runs NaN."""
+    """Return the objective per run: diverged runs +inf, refused runs NaN."""
     values = np.asarray(table[objective], dtype=float).copy()
     values[np.asarray(table[res.DIVERGED], dtype=bool)] = math.inf
     refused = np.asarray([bool(r) for r in table.get('refused', [''] * len(values))])
@@ -88,7 +88,7 @@ def summarize(study: Any, table: res.Table) -> dict[str, Any]:
 
 
 def _bands(study: Any, table: res.Table, valid: np.ndarray, model: str) -> list[dict[str, Any]]:
-    computed = set(res.unflatten({c: 0.0 for c in res.scalar_metric_names(model)}, model))
+    computed = set(res.unflatten(dict.fromkeys(res.scalar_metric_names(model), 0.0), model))
     rows = [res.unflatten({c: table[c][i] for c in res.scalar_metric_names(model)}, model)
             for i in np.flatnonzero(valid)]
     out = []
@@ -114,7 +114,7 @@ def _fmt(value: Any) -> str:
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:
-    """The summary as a short Markdown report."""
+    """Return the summary as a short Markdown report."""
     lines = [f"# Study {summary['study']}", '',
              f"Base scenario `{summary['scenario']}`, {summary['sampling']} sampling, "
              f"{summary['runs']} runs ({summary['diverged']} diverged, {summary['refused']} "

@@ -1,0 +1,169 @@
+"""
+``tune STUDY.yaml``: tune the gains of a study's law against its uncertainty set (docs/studies.md).
+
+The study's ``tune:`` section names the gains and their ranges, the statistic to minimise
+(``max``: the worst case) and the torque limit. The runs go where ``sweep`` sends them (a local
+Dask cluster, ``--scheduler``, or ``--workers 0``). Written into the output folder (default
+``tune_<name>``): ``tuned_gains.yaml`` (a parameter file for the controller node), ``tune.json``
+(every trial). ``--verify`` then runs a lockstep ``demo`` with that file and checks that the ROS
+loop gives the headless metrics of the base scenario with the tuned gains (1e-5 relative).
+Exit status: 0 done (and verified), 1 no feasible trial, a failed verification or a study that
+cannot run, 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+from robust_adaptive_control.analysis.metrics import metrics
+from robust_adaptive_control.cli.analyze import analyze_log
+from robust_adaptive_control.launch_common import config_file
+from robust_adaptive_control.launch_common import DEMO_SCENARIOS
+from robust_adaptive_control.scenarios import run_scenario
+from robust_adaptive_control.studies.study import load_study
+from robust_adaptive_control.studies.study import Study
+from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.tune import params_file
+from robust_adaptive_control.studies.tune import tune
+from robust_adaptive_control.studies.tune import tuned_scenario
+import yaml
+
+PROG = 'tune'
+RTOL, ATOL = 1e-5, 1e-9  # bag metrics against the headless run, as the demo's own tests
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``tune``."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('study', type=Path, help='the study file, with a "tune:" section')
+    parser.add_argument('-o', '--output', type=Path, metavar='DIR',
+                        help='output folder (default: tune_<name> in the current folder)')
+    parser.add_argument('--trials', type=int, metavar='N', help='trials (default: tune.trials)')
+    parser.add_argument('--scheduler', metavar='tcp://HOST:PORT',
+                        help='run on this Dask scheduler instead of a local cluster')
+    parser.add_argument('--workers', type=int, metavar='N',
+                        help='local worker processes (default: one per core; 0: this process)')
+    parser.add_argument('--verify', action='store_true',
+                        help='run a lockstep demo with the tuned gains and compare its metrics '
+                        'with the headless run')
+    return parser
+
+
+def demo_scenario(study: Study) -> str:
+    """Return the demo scenario whose headless twin is the study's base scenario."""
+    for name, spec in DEMO_SCENARIOS.items():
+        if spec.headless == study.scenario:
+            return name
+    raise ValueError(f'no demo scenario runs {study.scenario!r} (the demo runs '
+                     f'{", ".join(s.headless for s in DEMO_SCENARIOS.values())}); --verify '
+                     f'needs one of those as the base scenario')
+
+
+def verify(study: Study, gains: dict[str, float], params: Path, folder: Path) -> list[str]:
+    """
+    Run the lockstep demo with the tuned parameter file; return the metrics that disagree.
+
+    :raises ValueError: the demo did not finish (its output is in ``folder``).
+    """
+    scenario = demo_scenario(study)
+    duration = study.base.duration
+    cmd = [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--scenario', scenario,
+           '--lockstep', '--duration', repr(duration), '--controller-params', str(params),
+           '--output', str(folder), '--no-figures']
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    (folder.parent / 'verify_demo.log').write_text(proc.stdout + proc.stderr, encoding='utf-8')
+    if proc.returncode != 0:
+        raise ValueError(f'the lockstep demo failed (exit {proc.returncode}); see '
+                         f'{folder.parent / "verify_demo.log"}')
+    record = json.loads((folder / 'metrics.json').read_text(encoding='utf-8'))[scenario]
+    model = DEMO_SCENARIOS[scenario].model
+    log, _ = analyze_log(record['bag'], model=model,
+                         arm_yaml=config_file('simulator') if model == 'arm' else None)
+    steps = int(log.answered.sum())  # the steps answered from step 0 on: what the metrics use
+    dt = study.base.dt
+    expected = metrics(run_scenario(tuned_scenario(study, gains), duration=steps * dt))
+    bad = []
+    for key, value in expected.items():
+        got = record.get(key)
+        if value is None or got is None:
+            if (value is None) != (got is None):
+                bad.append(f'{key}: demo {got}, headless {value}')
+            continue
+        if not np.allclose(np.asarray(got, dtype=float), np.asarray(value, dtype=float),
+                           rtol=RTOL, atol=ATOL):
+            bad.append(f'{key}: demo {got}, headless {value}')
+    return bad
+
+
+def _write(output: Path, study: Study, outcome: Any) -> Path:
+    output.mkdir(parents=True, exist_ok=True)
+    (output / 'tune.json').write_text(json.dumps({
+        'study': study.name, 'statistic': study.tune.statistic, 'objective': study.objective,
+        'torque_limit': study.tune.torque_limit, 'best': outcome.gains,
+        'value': outcome.value, 'peak': outcome.peak, 'baseline': outcome.baseline,
+        'trials': outcome.trials}, indent=2) + '\n', encoding='utf-8')
+    path = output / 'tuned_gains.yaml'
+    if outcome.gains is not None:
+        header = (f'# Gains tuned by `tune` on study {study.name!r}: {study.tune.statistic} of '
+                  f'{study.objective} = {outcome.value:.6g} over {study.runs} runs\n'
+                  f'# (the study\'s own gains: {outcome.baseline["value"]:.6g}); peak torque '
+                  f'{outcome.peak:.4g} N m <= {study.tune.torque_limit:g} N m.\n'
+                  f'# Use: ros2 run robust_adaptive_control controller --ros-args --params-file '
+                  f'<config> --params-file {path.name}\n')
+        path.write_text(header + yaml.safe_dump(params_file(study, outcome.gains),
+                                                sort_keys=False), encoding='utf-8')
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    Run ``tune``.
+
+    :param argv: arguments without the program name; default ``sys.argv[1:]``.
+    :return: 0 when tuned (and verified), 1 otherwise (one ``tune: error:`` line).
+    """
+    args = build_parser().parse_args(argv)
+    if args.trials is not None and args.trials < 1:
+        print(f'{PROG}: error: --trials must be >= 1 (got {args.trials})', file=sys.stderr)
+        return 1
+    try:
+        study = load_study(args.study)
+        if study.tune is None:
+            raise ValueError(f'study {study.name!r} has no "tune:" section')
+        if args.verify:
+            demo_scenario(study)
+        output = args.output or Path(f'tune_{study.name}')
+        with Executor(args.scheduler, args.workers) as executor:
+            print(f'{PROG}: {args.trials or study.tune.trials} trials of {study.runs} runs of '
+                  f'{study.scenario} on {executor.description}', file=sys.stderr)
+            outcome = tune(study, executor, trials=args.trials, progress=True)
+        path = _write(output, study, outcome)
+        if outcome.gains is None:
+            raise ValueError(f'no trial kept every peak torque within '
+                             f'{study.tune.torque_limit:g} N m; see {output / "tune.json"}')
+        gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
+        print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
+              f'(the study\'s gains: {outcome.baseline["value"]:.4g}), peak torque '
+              f'{outcome.peak:.4g} N m')
+        print(f'{PROG}: wrote {path}', file=sys.stderr)
+        if args.verify:
+            bad = verify(study, outcome.gains, path, output / 'verify_demo')
+            if bad:
+                raise ValueError('the lockstep demo does not reproduce the headless metrics: '
+                                 + '; '.join(bad))
+            print(f'verified: the lockstep demo with {path.name} gives the headless metrics '
+                  f'(rtol {RTOL:g})')
+    except (ValueError, OSError) as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

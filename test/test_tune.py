@@ -1,0 +1,84 @@
+"""Gain tuning: the constrained search, the parameter file, and its check in the ROS loop."""
+
+import subprocess
+import sys
+
+import pytest
+from robust_adaptive_control.analysis.metrics import metrics
+from robust_adaptive_control.scenarios import run_scenario
+from robust_adaptive_control.studies.study import parse_study
+from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.tune import params_file
+from robust_adaptive_control.studies.tune import PENALTY
+from robust_adaptive_control.studies.tune import tune
+from robust_adaptive_control.studies.tune import tuned_scenario
+import yaml
+
+STUDY = {'name': 'tune_small', 'scenario': 'arm_default', 'runs': 6, 'seed': 1,
+         'chunk_size': 3, 'duration': 2.5,
+         'parameters': {'mass_1': {'range': [0.7, 1.3]}, 'inertia_3': {'range': [0.7, 1.3]}},
+         'tune': {'trials': 5, 'torque_limit': 50.0, 'seed': 2,
+                  'parameters': {'lam_x': {'range': [6.0, 14.0]},
+                                 'k_y': {'range': [6.0, 14.0]}}}}
+
+
+def test_tune_keeps_the_best_feasible_trial():
+    study = parse_study(STUDY)
+    outcome = tune(study, Executor(workers=0))
+    assert len(outcome.trials) == 5
+    feasible = [t for t in outcome.trials if t['feasible']]
+    assert feasible and outcome.value == min(t['value'] for t in feasible)
+    assert outcome.gains == next(t['gains'] for t in feasible if t['value'] == outcome.value)
+    assert 6.0 <= outcome.gains['lam_x'] <= 14.0 and outcome.peak <= 50.0
+    assert outcome.baseline['value'] < PENALTY
+
+
+def test_a_torque_limit_no_trial_meets_leaves_no_gains():
+    study = parse_study(STUDY | {'tune': STUDY['tune'] | {'torque_limit': 0.5, 'trials': 3}})
+    outcome = tune(study, Executor(workers=0))
+    assert outcome.gains is None and not any(t['feasible'] for t in outcome.trials)
+
+
+def test_the_parameter_file_holds_the_whole_tuned_gain_vectors():
+    study = parse_study(STUDY)
+    params = params_file(study, {'lam_x': 7.5, 'k_y': 12.0})['/**']['ros__parameters']
+    assert params['cartesian']['lambda'] == [7.5, 10.0]
+    assert params['cartesian']['k'] == [10.0, 12.0]
+    assert params['cartesian']['gamma'] == [2.0] * 5
+    assert params['arm']['torque_limit'] == [50.0, 50.0]
+    joint = parse_study({'scenario': 'mrac_default', 'runs': 2, 'parameters': {
+        'beta': {'range': [0.9, 1.1]}}, 'tune': {'parameters': {'f_max': {'range': [1, 3]}}}})
+    params = params_file(joint, {'f_max': 2.0})['/**']['ros__parameters']
+    assert params['mrac']['f_max'] == 2.0 and params['joint']['torque_limit'] == [50.0]
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_tune_verify_reproduces_the_headless_metrics_in_the_lockstep_demo(tmp_path):
+    study_file = tmp_path / 'study.yaml'
+    study_file.write_text(yaml.safe_dump(STUDY | {'duration': 5.0}))
+    out = tmp_path / 'out'
+    proc = subprocess.run([sys.executable, '-m', 'robust_adaptive_control.cli.tune',
+                           str(study_file), '-o', str(out), '--workers', '0', '--trials', '3',
+                           '--verify'], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'verified: the lockstep demo with tuned_gains.yaml gives the headless metrics' in \
+        proc.stdout
+    tuned = yaml.safe_load((out / 'tuned_gains.yaml').read_text())['/**']['ros__parameters']
+    gains = {'lam_x': tuned['cartesian']['lambda'][0], 'k_y': tuned['cartesian']['k'][1]}
+    # The check can fail: the tuned run differs from the base gains' run by far more than the
+    # 1e-5 the verification allows, so a demo that ignored the file would not pass.
+    study = parse_study(STUDY | {'duration': 5.0})
+    base = metrics(run_scenario(study.base))['error_rms_after_2s']
+    assert abs(metrics(run_scenario(tuned_scenario(study, gains)))['error_rms_after_2s']
+               - base) > 1e-3 * base
+
+
+def test_tune_refuses_a_study_without_a_tune_section(tmp_path):
+    study_file = tmp_path / 'study.yaml'
+    study_file.write_text(yaml.safe_dump({k: v for k, v in STUDY.items() if k != 'tune'}))
+    proc = subprocess.run([sys.executable, '-m', 'robust_adaptive_control.cli.tune',
+                           str(study_file), '--workers', '0'], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().endswith('has no "tune:" section')

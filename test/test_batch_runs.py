@@ -137,7 +137,7 @@ def test_kernel_rk4_is_arm3_to_the_last_bit():
 
 def test_a_diverging_run_is_flagged_not_raised():
     base = get_scenario('arm_default')
-    # Run 392 of studies/arm_inertia_30pct.yaml: -7 % .. -25 % on the masses, +6 .. +12 % on
+    # A run a +-30 % study of the inertial data found: -7 % .. -25 % on the masses, +6 .. +12 % on
     # two inertias, d_max = 0.1 N m, no torque limit: the torques grow without bound after
     # 4.5 s (the single run fails on its non-finite estimates at the end).
     real = base.real.scaled((0.9304092510947859, 0.7505137801518292, 0.8771506204316817),

@@ -3,9 +3,10 @@ A study's summary: the worst case and the values behind it, percentiles, the acc
 
 :func:`summarize` reads a results table (:mod:`.results`). The worst case is the run with the
 largest objective; a run that diverged counts as worse than any finite value, a run the law
-refused is left out (and counted). Percentiles are over the finite values of each metric. The
-bands are the base scenario's absolute bands of :mod:`..analysis.bands` whose metric the batched
-runs compute; each gets the share of runs that pass it.
+refused is left out (and counted). Percentiles are over the finite values of each metric, of
+the runs that neither diverged nor were refused. The bands are the base scenario's absolute
+bands of :mod:`..analysis.bands` whose metric the batched runs compute; each gets the share of
+runs that pass it.
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def summarize(study: Any, table: res.Table) -> dict[str, Any]:
             'metrics': {m: _finite(float(table[m][worst]))
                         for m in res.scalar_metric_names(model)}}
     stats = {}
+    kept = valid & ~np.asarray(table[res.DIVERGED], dtype=bool)  # not refused, not diverged
     for metric in res.scalar_metric_names(model):
-        values = np.asarray(table[metric], dtype=float)
+        values = np.asarray(table[metric], dtype=float)[kept]
         values = values[np.isfinite(values)]
         if values.size == 0:
             continue

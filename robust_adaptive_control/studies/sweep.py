@@ -30,6 +30,7 @@ from pathlib import Path
 import shutil
 import sys
 from typing import Any
+import uuid
 
 import numpy as np
 from robust_adaptive_control.batch.batch_runs import run_batch
@@ -171,9 +172,10 @@ class Executor:
         try:
             for future in as_completed(futures):
                 yield index[future.key], future.result()
-        finally:
+        finally:  # a study stopped early leaves nothing running on the cluster
             for future in futures:
-                future.cancel()
+                if not future.done():
+                    future.cancel()
 
 
 @dataclass
@@ -253,7 +255,7 @@ def evaluate(study: Study, executor: Executor, *, fixed: Mapping[str, float] | N
     todo = [i for i in range(len(bounds)) if i not in tables]
     jobs = [(study.source, bounds[i][0], {k: v[slice(*bounds[i])] for k, v in samples.items()},
              dict(fixed or {})) for i in todo]
-    tag = f'{study.fingerprint()}-{abs(hash(json.dumps(dict(fixed or {}), sort_keys=True)))}'
+    tag = f'{study.fingerprint()}-{uuid.uuid4().hex[:12]}'  # a new key set for every call
     keys = [f'chunk-{tag}-{i}' for i in todo]
     done_runs = sum(len(t[res.RUN]) for t in tables.values())
     with _progress(study, done_runs, progress) as bar:

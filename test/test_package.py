@@ -9,7 +9,8 @@ import xml.etree.ElementTree as ET
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'robust_adaptive_control'
 EXECUTABLES = ('simulator', 'controller', 'trajectory', 'recorder', 'replay', 'viewer',
-               'analyze', 'reproduce', 'singularity_map', 'recover_bag', 'demo', 'view_bag')
+               'analyze', 'reproduce', 'singularity_map', 'recover_bag', 'demo', 'view_bag',
+               'sweep', 'tune')
 
 
 def test_executables_installed_into_lib(colcon_install):
@@ -33,6 +34,10 @@ def test_share_layout(colcon_install):
     layout = share / PACKAGE / 'layouts' / 'view_layout.json'
     assert layout.is_file(), 'the Foxglove layout is not installed'
     assert layout.read_bytes() == (ROOT / 'layouts' / 'view_layout.json').read_bytes()
+    studies = sorted(p.name for p in (ROOT / 'studies').glob('*.yaml'))
+    assert studies, 'studies/ has no study file'
+    for name in studies:
+        assert (share / PACKAGE / 'studies' / name).is_file(), f'studies/{name} not installed'
 
 
 def test_ament_index_finds_the_install(colcon_install):

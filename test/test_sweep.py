@@ -174,9 +174,12 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(arm_
     assert_tables_identical(table, reference.table)
 
 
+DASK = Path(sys.executable).with_name('dask')  # the `dask` command of this environment
+
+
 def _start(args, log):
-    return subprocess.Popen([sys.executable, '-m', 'distributed.cli.' + args[0], *args[1:]],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
 
 
 def _kill(proc):
@@ -193,7 +196,7 @@ def test_scheduler_and_worker_processes_survive_a_killed_worker(tmp_path):
         local = evaluate(study, executor)
     file = tmp_path / 'scheduler.json'
     log = open(tmp_path / 'dask.log', 'wb')  # noqa: SIM115 (closed in finally)
-    procs = [_start(['dask_scheduler', '--scheduler-file', str(file), '--port', '0',
+    procs = [_start(['scheduler', '--scheduler-file', str(file), '--port', '0',
                      '--no-dashboard', '--host', '127.0.0.1'], log)]
     try:
         deadline = time.monotonic() + 60
@@ -201,7 +204,7 @@ def test_scheduler_and_worker_processes_survive_a_killed_worker(tmp_path):
             time.sleep(0.1)
         address = json.loads(file.read_text())['address']
         for _ in range(2):
-            procs.append(_start(['dask_worker', address, '--nthreads', '1', '--no-nanny',
+            procs.append(_start(['worker', address, '--nthreads', '1', '--no-nanny',
                                  '--no-dashboard', '--host', '127.0.0.1'], log))
         killed = []
         with Executor(scheduler=address) as executor:
@@ -254,7 +257,8 @@ def test_the_sweep_command_runs_a_study_and_reports(tmp_path):
     assert 'Traceback' not in bad.stderr
     unreachable = subprocess.run(
         [sys.executable, '-m', 'robust_adaptive_control.cli.sweep', str(study_file), '-o',
-         str(tmp_path / 'u'), '--scheduler', 'tcp://127.0.0.1:9'], capture_output=True,
+         str(tmp_path / 'u'), '--scheduler', 'tcp://127.0.0.1:9', '--connect-timeout', '2'],
+        capture_output=True,
         text=True, timeout=120)
     assert unreachable.returncode == 1 and 'cannot reach the Dask scheduler' in \
         unreachable.stderr

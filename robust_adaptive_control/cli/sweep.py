@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='run on this Dask scheduler instead of a local cluster')
     parser.add_argument('--workers', type=int, metavar='N',
                         help='local worker processes (default: one per core; 0: this process)')
+    parser.add_argument('--connect-timeout', type=float, default=20.0, metavar='S',
+                        help='how long to try to reach --scheduler (s, default 20)')
     parser.add_argument('--csv', action='store_true', help='also write results.csv')
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -73,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         output = args.output or Path(f'study_{study.name}')
         if args.restart:
             remove_chunks(output)
-        with Executor(args.scheduler, args.workers) as executor:
+        with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
             print(f'{PROG}: {study.runs} runs of {study.scenario} in chunks of '
                   f'{study.chunk_size} on {executor.description} -> {output}', file=sys.stderr)
             outcome = sweep(study, output, executor, csv=args.csv,

@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='run on this Dask scheduler instead of a local cluster')
     parser.add_argument('--workers', type=int, metavar='N',
                         help='local worker processes (default: one per core; 0: this process)')
+    parser.add_argument('--connect-timeout', type=float, default=20.0, metavar='S',
+                        help='how long to try to reach --scheduler (s, default 20)')
     parser.add_argument('--verify', action='store_true',
                         help='run a lockstep demo with the tuned gains and compare its metrics '
                         'with the headless run')
@@ -139,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.verify:
             demo_scenario(study)
         output = args.output or Path(f'tune_{study.name}')
-        with Executor(args.scheduler, args.workers) as executor:
+        with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
             print(f'{PROG}: {args.trials or study.tune.trials} trials of {study.runs} runs of '
                   f'{study.scenario} on {executor.description}', file=sys.stderr)
             outcome = tune(study, executor, trials=args.trials, progress=True)

@@ -114,13 +114,16 @@ class Executor:
     :param scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler; None for a local one.
     :param workers: local worker processes (one thread each); None for one per core; 0 runs
         the chunks in this process without Dask. Ignored with ``scheduler``.
+    :param timeout: how long to try to reach ``scheduler`` (s).
     """
 
-    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+    def __init__(self, scheduler: str | None = None, workers: int | None = None,
+                 timeout: float = 20.0) -> None:
         if workers is not None and workers < 0:
             raise ValueError(f'workers must be >= 0 (got {workers})')
         self.scheduler = scheduler
         self.workers = (os.cpu_count() or 1) if workers is None else workers
+        self.timeout = float(timeout)
         self.client: Any = None
         self._cluster: Any = None
 
@@ -140,7 +143,7 @@ class Executor:
         from distributed import LocalCluster
         try:
             if self.scheduler is not None:
-                self.client = Client(self.scheduler, timeout='20s')
+                self.client = Client(self.scheduler, timeout=f'{self.timeout}s')
             else:
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                              processes=True, dashboard_address=None,

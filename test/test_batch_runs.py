@@ -164,3 +164,27 @@ def test_gains_the_law_refuses_are_refused_with_its_reason():
     with pytest.raises(ValueError, match='K \\+ Lambda'):
         run_batch([unstable])
     assert math.isfinite(run_batch([replace(base, duration=0.1)]).metrics[0]['torque_peak'][0])
+
+
+def test_a_diverging_pd_run_keeps_its_nan_torque_peaks_as_the_single_run():
+    # The arm PD baseline with joint 2 passive leaves the floats within 5 s; without a torque
+    # limit the single run's NaN torques stay NaN (no clip), and so must the batch's.
+    arm = get_scenario('arm_default')
+    split = (False, True, False)
+    run = replace(arm, law='pd', gains=None, real=arm.real.with_passive(split),
+                  nominal=arm.nominal.with_passive(split))
+    expected = metrics(run_scenario(run))
+    result = run_batch([run])
+    assert result.diverged == [True]
+    assert np.isnan(expected['torque_peak']).all()
+    assert np.isnan(result.metrics[0]['torque_peak']).all()
+
+
+def test_a_plant_too_stiff_for_dt_is_refused_as_by_the_single_run():
+    base = _short(get_scenario('mrac_default'))
+    stiff = replace(base, real=base.real.scaled(10.0, 1.0))  # f_v x10: 1121 1/s at dt = 1 ms
+    with pytest.raises(ValueError, match='fastest mode') as single:
+        run_scenario(stiff)
+    with pytest.raises(ValueError, match='fastest mode') as batch:
+        run_batch([stiff])
+    assert str(batch.value) == str(single.value)

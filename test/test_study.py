@@ -74,6 +74,14 @@ def test_grid_sampling_is_the_product_of_its_axes():
     ({'tune': {'parameters': {'mass_1': {'range': [1, 2]}}}}, "unknown parameter 'mass_1'"),
     ({'tune': {'statistic': 'p101', 'parameters': {'lam_x': {'range': [5, 20]}}}},
      'tune.statistic'),
+    ({'parameters': {'seed': {'range': [0, 100]}}}, 'seed is an integer'),
+    ({'parameters': {'seed': {'values': [1, 2.5]}}}, 'non-negative integers'),
+    ({'parameters': {'d_max': {'range': [-0.1, 0.1]}}}, 'must be >= 0'),
+    ({'parameters': {'friction_1': {'range': [0.5, 2.0]}}}, 'which is 0'),
+    ({'duration': 1.5}, 'needs runs longer than 2 s'),
+    ({'parameters': {'lam_x': {'range': [5, 20]}},
+      'tune': {'parameters': {'lam_x': {'range': [5, 20]}}}}, 'both varied and tuned'),
+    ({'parameters': {'offset_x': {'range': [3.0, 4.0]}}}, 'out of reach'),
 ])
 def test_bad_studies_are_refused_with_the_reason(changes, reason):
     data = _study(**changes)
@@ -117,4 +125,6 @@ def test_fingerprint_follows_what_decides_the_runs():
     assert a.fingerprint() != parse_study(_study(seed=9)).fingerprint()
     tuned = _study(tune={'parameters': {'lam_x': {'range': [5, 20]}}})
     assert parse_study(tuned).fingerprint() == a.fingerprint()  # tuning does not change runs
+    renamed = _study(name='other', objective='settle_time_1cm')
+    assert parse_study(renamed).fingerprint() == a.fingerprint()  # nor do name and objective
     assert yaml.safe_load(EXAMPLE.read_text())['name'] == load_study(EXAMPLE).name

@@ -159,6 +159,45 @@ def test_runs_the_law_refuses_get_the_reason_and_the_others_run(tmp_path):
     assert summary['refused'] == 1 and summary['worst']['run'] == 0
 
 
+def test_an_unreachable_start_is_a_refused_run_not_the_end_of_the_sweep(tmp_path):
+    data = ARM | {'sampling': 'grid', 'parameters': {'offset_x': {'values': [0.05, 3.0]}}}
+    del data['runs']
+    table = sweep(parse_study(data), tmp_path / 'o', Executor(workers=0), progress=False,
+                  figures=False).table
+    assert table['refused'][0] == '' and 'out of reach' in table['refused'][1]
+
+
+def test_figures_of_a_table_with_every_run_refused_are_none(arm_local, tmp_path):
+    from robust_adaptive_control.studies.study_figures import draw_figures
+    study, outcome = arm_local
+    table = {k: v.copy() for k, v in outcome.table.items()}
+    table['refused'] = np.asarray(['refused'] * len(table['run']), dtype=object)
+    assert draw_figures(study, table, tmp_path / 'figures') == []
+
+
+def test_restart_starts_a_changed_study_again(arm_local, tmp_path):
+    out = tmp_path / 'arm'
+    sweep(parse_study(ARM | {'runs': 4}), out, Executor(workers=0), progress=False,
+          figures=False)
+    study, reference = arm_local
+    outcome = sweep(study, out, Executor(workers=0), progress=False, figures=False,
+                    restart=True)
+    assert (outcome.reused, outcome.computed) == (0, 3)
+    assert_tables_identical(outcome.table, reference.table)
+
+
+def test_an_objective_a_run_never_meets_is_its_worst_case(tmp_path):
+    # settle_time_1cm is None for a run that never settles: the worst, with no value.
+    data = ARM | {'objective': 'settle_time_1cm', 'runs': 3, 'chunk_size': 3,
+                  'parameters': {'offset_x': {'values': [0.05]}},
+                  'fixed': {'lam_x': 0.3, 'k_x': 0.3}}
+    outcome = sweep(parse_study(data), tmp_path / 'o', Executor(workers=0), progress=False)
+    worst = outcome.summary['worst']
+    assert worst['value'] is None and worst['diverged'] is False
+    assert np.isnan(outcome.table['settle_time_1cm']).all()
+    assert 'never met it' in (tmp_path / 'o' / 'summary.md').read_text()
+
+
 @pytest.mark.slow
 def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(arm_local, tmp_path):
     """Run the sweep command on a LocalCluster of 2 workers, in its own process (as a user)."""

@@ -52,6 +52,19 @@ def test_the_parameter_file_holds_the_whole_tuned_gain_vectors():
     assert params['mrac']['f_max'] == 2.0 and params['joint']['torque_limit'] == [50.0]
 
 
+def test_the_parameter_file_keeps_the_fixed_gains_and_the_law_switches():
+    study = parse_study(STUDY | {'fixed': {'gamma': 0.5, 'sigma': 0.2, 'd_max': 0.1}})
+    params = params_file(study, {'lam_x': 7.5})['/**']['ros__parameters']['cartesian']
+    assert params['gamma'] == [0.5] * 5 and params['sigma'] == 0.2 and params['robust'] is True
+    scenario = tuned_scenario(study, {'lam_x': 7.5})
+    assert scenario.d_max == 0.0  # the disturbance is the uncertainty set's, not the controller's
+    off = parse_study({'scenario': 'mrac_adaptation_off', 'runs': 2,
+                       'parameters': {'beta': {'range': [0.9, 1.1]}},
+                       'tune': {'parameters': {'f_max': {'range': [1, 3]}}}})
+    mrac = params_file(off, {'f_max': 2.0})['/**']['ros__parameters']['mrac']
+    assert mrac['adaptation'] is False and mrac['robust'] is True and mrac['q'] == [40.0, 40.0]
+
+
 @pytest.mark.slow
 @pytest.mark.ros
 def test_tune_verify_reproduces_the_headless_metrics_in_the_lockstep_demo(tmp_path):

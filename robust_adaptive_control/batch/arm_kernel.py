@@ -328,8 +328,9 @@ def run_arm(fp, ip, ref, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
                 uy = -p[KL + 1] * edy - p[LK + 1] * ey
                 gdet, singular = _invert(p, q, dm, ux, uy, x, raw, pinv)
             lim = SINGULAR_LIMIT if singular else LIMIT
-            for i in range(r):
-                tau[i] = min(p[lim + i], max(-p[lim + i], raw[i]))
+            for i in range(r):  # clip (base.clip); no limit (+inf): untouched, NaN included
+                bound = p[lim + i]
+                tau[i] = raw[i] if bound == math.inf else min(bound, max(-bound, raw[i]))
             det_real, mismatch = _mismatch(p, q, x, pinv, dm_real)
             # metrics of the sampled step (analysis.metrics.arm_metrics)
             err = math.sqrt(ex * ex + ey * ey)
@@ -364,7 +365,8 @@ def run_arm(fp, ip, ref, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
                     for i in range(N_THETA):
                         theta[i] += dt * p[GAMMA + i] * (sn * phi[i] - sigma * theta[i])
                     for i in range(N_THETA):
-                        theta[i] = min(theta[i], p[THETA_MAX + i])
+                        if p[THETA_MAX + i] != math.inf:
+                            theta[i] = min(theta[i], p[THETA_MAX + i])
             if trace:
                 for i in range(6):
                     trace_x[b, k, i] = x[i]

@@ -40,6 +40,7 @@ from robust_adaptive_control.planning.circle import circle_reference
 from robust_adaptive_control.planning.circle import CircleParams
 from robust_adaptive_control.planning.sine import SineParams
 from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.scenarios import initial_state
 from robust_adaptive_control.scenarios import Scenario
 
@@ -111,7 +112,8 @@ def run_batch(scenarios: Sequence[Scenario], *, trace: bool = False) -> BatchRes
     :param trace: also return each run's states and commands (memory: N x 9 floats per arm run).
     :return: the :class:`BatchResult`, in the order of ``scenarios``.
     :raises ValueError: a failure scenario, a law that is not batched, an arm that does not have
-        3 links, or gains the law refuses (the reason of :func:`..scenarios.build_law`).
+        3 links, or a run :func:`..scenarios.run_scenario` refuses: gains the law refuses, a
+        plant too stiff for dt, a start the arm cannot reach (their own reasons).
     """
     for scenario in scenarios:
         _check(scenario)
@@ -137,6 +139,7 @@ def _arm_constants(arm: Arm3) -> list[float]:
 
 
 def _arm_row(scenario: Scenario) -> tuple[list[float], list[int]]:
+    build_plant(scenario)  # refuses what run_scenario refuses: resolution, unreachable start
     law = build_law(scenario)  # validates the gains against dt and the split
     if scenario.real.active != law.active:
         raise ValueError(f'scenario {scenario.name!r}: the real arm and the nominal arm have '
@@ -227,6 +230,7 @@ def _arm_metrics(a: Array, r: int, passive: int, law: int, dt: float,
 
 
 def _joint_row(scenario: Scenario) -> tuple[list[float], list[int]]:
+    build_plant(scenario)  # the resolution check of the joint at dt
     law = build_law(scenario)
     g = law.gains
     real = scenario.real

@@ -128,7 +128,7 @@ def run_joint(fp, ip, r, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
             else:
                 ehat = 0.0
                 u_raw = -p[KP] * e - p[KD] * ed
-            u = min(p[LIMIT], max(-p[LIMIT], u_raw))
+            u = u_raw if p[LIMIT] == math.inf else min(p[LIMIT], max(-p[LIMIT], u_raw))
             if t >= RMS_START - TIME_SLACK:
                 a[SUM_SQ] += e * e
                 a[COUNT] += 1.0
@@ -144,9 +144,10 @@ def run_joint(fp, ip, r, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
                     k0 -= dt * p[GAMMA] * ehat * r0
                     k1 -= dt * p[GAMMA + 1] * ehat * th
                     k2 -= dt * p[GAMMA + 2] * ehat * w
-                    k0 = min(p[K_BOUND], max(-p[K_BOUND], k0))
-                    k1 = min(p[K_BOUND + 1], max(-p[K_BOUND + 1], k1))
-                    k2 = min(p[K_BOUND + 2], max(-p[K_BOUND + 2], k2))
+                    if p[K_BOUND] != math.inf:  # the bounds are given for all three or none
+                        k0 = min(p[K_BOUND], max(-p[K_BOUND], k0))
+                        k1 = min(p[K_BOUND + 1], max(-p[K_BOUND + 1], k1))
+                        k2 = min(p[K_BOUND + 2], max(-p[K_BOUND + 2], k2))
             # the reference model over [t, t + dt] (ReferenceModel.advance)
             r1, r2 = r[1, k], r[2, k]
             c1 = bm * r0 - a1 * thmd - a0 * thm

@@ -16,8 +16,8 @@ from pathlib import Path
 import sys
 
 from robust_adaptive_control.studies.study import load_study
+from robust_adaptive_control.studies.summary import worst_text
 from robust_adaptive_control.studies.sweep import Executor
-from robust_adaptive_control.studies.sweep import remove_chunks
 from robust_adaptive_control.studies.sweep import sweep
 
 PROG = 'sweep'
@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--restart', action='store_true',
-                        help='forget the finished chunks in the output folder and start again')
+                        help='forget what the output folder holds (its chunks, even of another '
+                        'study) and start again')
     return parser
 
 
@@ -50,8 +51,8 @@ def report_lines(summary: dict) -> list[str]:
     worst = summary.get('worst')
     if worst:
         values = ', '.join(f'{k}={v:.4g}' for k, v in worst['values'].items())
-        value = 'diverged' if worst['diverged'] else f"{worst['value']:.4g}"
-        lines.append(f"worst {summary['objective']} = {value} (run {worst['run']}: {values})")
+        lines.append(f"worst {summary['objective']} = {worst_text(worst)} (run {worst['run']}: "
+                     f'{values})')
     stats = summary['percentiles'].get(summary['objective'])
     if stats:
         lines.append(f"{summary['objective']}: p50 {stats['p50']:.4g}, p95 {stats['p95']:.4g}, "
@@ -73,13 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         study = load_study(args.study)
         output = args.output or Path(f'study_{study.name}')
-        if args.restart:
-            remove_chunks(output)
         with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
             print(f'{PROG}: {study.runs} runs of {study.scenario} in chunks of '
                   f'{study.chunk_size} on {executor.description} -> {output}', file=sys.stderr)
-            outcome = sweep(study, output, executor, csv=args.csv,
-                            figures=not args.no_figures, progress=not args.no_progress)
+            outcome = sweep(study, output, executor, csv=args.csv, figures=not args.no_figures,
+                            progress=not args.no_progress, restart=args.restart)
     except (ValueError, OSError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1

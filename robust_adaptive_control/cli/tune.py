@@ -147,8 +147,10 @@ def main(argv: list[str] | None = None) -> int:
             outcome = tune(study, executor, trials=args.trials, progress=True)
         path = _write(output, study, outcome)
         if outcome.gains is None:
-            raise ValueError(f'no trial kept every peak torque within '
-                             f'{study.tune.torque_limit:g} N m; see {output / "tune.json"}')
+            raise ValueError(f'no feasible trial: each one exceeded the torque limit '
+                             f'{study.tune.torque_limit:g} N m, had a run that diverged or never '
+                             f'met the objective, or had gains the law refuses; see '
+                             f'{output / "tune.json"}')
         gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
         print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
               f'(the study\'s gains: {outcome.baseline["value"]:.4g}), peak torque '

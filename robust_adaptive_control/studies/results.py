@@ -13,8 +13,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from collections.abc import Sequence
 import math
+import os
 from pathlib import Path
 from typing import Any
+import uuid
 
 import numpy as np
 import pyarrow as pa
@@ -100,7 +102,7 @@ def concat(tables: Sequence[Table]) -> Table:
 
 def write_parquet(table: Table, path: Path) -> None:
     """Write the table to ``path`` (Parquet), atomically: a reader never sees half a file."""
-    tmp = path.with_name(path.name + '.part')
+    tmp = path.with_name(f'{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part')
     pq.write_table(pa.table(table), tmp)
     tmp.replace(path)
 

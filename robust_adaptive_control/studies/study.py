@@ -34,6 +34,7 @@ from robust_adaptive_control.control.mrac import MracGains
 from robust_adaptive_control.control.pd import PdArmGains
 from robust_adaptive_control.control.pd import PdJointGains
 from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.scenarios import get_scenario
 from robust_adaptive_control.scenarios import Scenario
 from robust_adaptive_control.studies.results import scalar_metric_names
@@ -70,6 +71,11 @@ GAINS = {('arm', 'cartesian'): (CartesianGains, _CARTESIAN_GAINS),
 ARM_PARAMETERS = (*_ARM_PLANT, *_RUN, *_ARM_RUN, *_CARTESIAN_GAINS)
 JOINT_PARAMETERS = (*_JOINT_PLANT, *_RUN, *_JOINT_RUN, *_MRAC_GAINS, 'kp', 'kd')
 DEFAULT_OBJECTIVE = {'arm': 'error_rms_after_2s', 'joint': 'error_rms_after_20s'}
+# the metrics' windows (analysis.metrics): a run must be longer for the metric to have a value
+WINDOWS = {'error_rms_after_2s': 2.0, 'error_max_after_2s': 2.0, 'error_rms_after_20s': 20.0,
+           'error_max_after_100s': 100.0}
+_INTEGER_PARAMETERS = ('seed',)
+_NON_NEGATIVE = ('d_max',)
 
 
 @dataclass(frozen=True)
@@ -178,8 +184,9 @@ class Study:
         return tuple(p.name for p in self.parameters)
 
     def fingerprint(self) -> str:
-        """Return a hash of what decides the runs and their results (not the tuning section)."""
-        decisive = {k: v for k, v in self.source.items() if k not in ('tune', 'heatmap')}
+        """Return a hash of what decides the runs and their metrics (not name, objective, tune)."""
+        decisive = {k: v for k, v in self.source.items()
+                    if k not in ('name', 'objective', 'tune', 'heatmap')}
         decisive['order'] = list(self.names)  # a grid's run order follows the file's order
         text = json.dumps(decisive, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -228,6 +235,10 @@ def _parameter(study: str, name: str, spec: Any, model: str, sampling: str,
     where = f'{name}.{kind}'
     if kind == 'values':
         values = tuple(_number(study, where, v) for v in body)
+        if name in _INTEGER_PARAMETERS and any(v != int(v) or v < 0 for v in values):
+            raise ValueError(f'study {study!r}: {where} must be non-negative integers')
+        if name in _NON_NEGATIVE and min(values) < 0.0:
+            raise ValueError(f'study {study!r}: {where} must be >= 0 (got {min(values)})')
         return Parameter(name, kind, values=values)
     if len(body) != 2:
         raise ValueError(f'study {study!r}: {where} must be [low, high] (got {body!r})')
@@ -241,6 +252,11 @@ def _parameter(study: str, name: str, spec: Any, model: str, sampling: str,
                                or points < 2):
         raise ValueError(f'study {study!r}: {name}.points must be an integer >= 2 '
                          f'(got {points!r})')
+    if name in _INTEGER_PARAMETERS and kind == 'range':
+        raise ValueError(f'study {study!r}: {name} is an integer: use {{integers: [low, high]}} '
+                         f'or {{values: [...]}}')
+    if name in _NON_NEGATIVE and low < 0.0:
+        raise ValueError(f'study {study!r}: {where} must be >= 0 (got {low})')
     if sampling == 'grid' and kind == 'range' and points is None:
         raise ValueError(f'study {study!r}: a grid over the range of {name!r} needs "points"')
     return Parameter(name, kind, low, high, points=points)
@@ -299,6 +315,7 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
     allowed = allowed_parameters(base)
     parameters = _parameters(name, data.get('parameters'), 'parameters', base.model, sampling,
                              allowed)
+    _check_factors(name, base, [p.name for p in parameters])
     if sampling == 'grid':
         if 'runs' in data:
             raise ValueError(f'study {name!r}: a grid has as many runs as points; drop "runs"')
@@ -332,6 +349,11 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
         if duration <= 0.0:
             raise ValueError(f'study {name!r}: "duration" must be positive (got {duration} s)')
     objective = str(data.get('objective', DEFAULT_OBJECTIVE[base.model]))
+    window = WINDOWS.get(objective)
+    length = base.duration if duration is None else duration
+    if window is not None and not length > window:
+        raise ValueError(f'study {name!r}: the objective {objective} needs runs longer than '
+                         f'{window:g} s (the duration is {length:g} s)')
     if objective not in scalar_metric_names(base.model):
         raise ValueError(f'study {name!r}: objective {objective!r} is not a metric of the '
                          f'{base.model}; choose from {", ".join(scalar_metric_names(base.model))}')
@@ -343,12 +365,34 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
             raise ValueError(f'study {name!r}: "heatmap" must name two different varied '
                              f'parameters (got {heatmap!r})')
         heatmap = (str(heatmap[0]), str(heatmap[1]))
+    tune = _tune(name, data.get('tune'), base)
+    if tune is not None:
+        both = sorted(set(names) & {p.name for p in tune.parameters})
+        if both:
+            raise ValueError(f'study {name!r}: {", ".join(both)} is both varied and tuned; a '
+                             f'gain is either part of the uncertainty set or tuned')
     study = Study(name=name, scenario=base.name, sampling=sampling, runs=int(runs), seed=seed,
                   parameters=parameters, fixed=fixed, duration=duration, chunk_size=chunk,
                   objective=objective, heatmap=heatmap,
-                  tune=_tune(name, data.get('tune'), base), source=dict(data))
-    build_law(study.scenario_for(first_values(study)))  # the plant and the law accept run 0
+                  tune=tune, source=dict(data))
+    first = study.scenario_for(first_values(study))
+    build_plant(first)  # the plant and the law accept a first run
+    build_law(first)
     return study
+
+
+def _check_factors(study: str, base: Scenario, names: list[str]) -> None:
+    """Refuse a factor on plant data that is zero in the base scenario (it would do nothing)."""
+    plant = _ARM_PLANT if base.model == 'arm' else _JOINT_PLANT
+    for name in names:
+        if name not in plant:
+            continue
+        field_name, index = plant[name]
+        value = getattr(base.real, field_name)
+        value = value if index is None else (value[index] if len(value) > index else 0.0)
+        if value == 0.0:
+            raise ValueError(f"study {study!r}: {name} is a factor of the base scenario's value, "
+                             f'which is 0 in {base.name!r}: the factor would change nothing')
 
 
 def first_values(study: Study) -> dict[str, float]:

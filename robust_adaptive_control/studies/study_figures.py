@@ -30,6 +30,8 @@ def draw_figures(study: Any, table: res.Table, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     values = objective_values(table, study.objective)
     keep = ~np.isnan(values)
+    if not keep.any():  # every run refused: nothing to draw
+        return []
     finite = np.isfinite(values)
     top = float(values[finite].max()) if finite.any() else 1.0
     scatter = folder / 'objective_vs_parameters.png'
@@ -99,9 +101,9 @@ def _edges(study: Any, name: str, x: np.ndarray) -> np.ndarray:
 def _heatmap(study: Any, table: res.Table, values: np.ndarray, keep: np.ndarray,
              path: Path) -> Path:
     a, b = study.heatmap or study.names[:2]
-    x, y = np.asarray(table[a], dtype=float)[keep], np.asarray(table[b], dtype=float)[keep]
-    v = values[keep]
-    ex, ey = _edges(study, a, x), _edges(study, b, y)
+    all_x, all_y = np.asarray(table[a], dtype=float), np.asarray(table[b], dtype=float)
+    ex, ey = _edges(study, a, all_x), _edges(study, b, all_y)  # the cells of every run
+    x, y, v = all_x[keep], all_y[keep], values[keep]
     ix = np.clip(np.searchsorted(ex, x, side='right') - 1, 0, len(ex) - 2)
     iy = np.clip(np.searchsorted(ey, y, side='right') - 1, 0, len(ey) - 2)
     grid = np.full((len(ey) - 1, len(ex) - 1), np.nan)

@@ -29,7 +29,8 @@ def objective_values(table: res.Table, objective: str) -> np.ndarray:
     values[np.asarray(table[res.DIVERGED], dtype=bool)] = math.inf
     refused = np.asarray([bool(r) for r in table.get('refused', [''] * len(values))])
     values[refused] = math.nan
-    values[~refused & np.isnan(values)] = math.inf  # no value without a refusal: diverged
+    # No value without a refusal: the run diverged or never met the metric (never settled).
+    values[~refused & np.isnan(values)] = math.inf
     return values
 
 
@@ -100,11 +101,25 @@ def _bands(study: Any, table: res.Table, valid: np.ndarray, model: str) -> list[
         key = band.metric.split('(')[-1].split('[')[0].rstrip(')')
         if key not in computed:
             continue
-        passed = sum(check(metric_value(m, band.metric), band.op, band.limits) for m in rows)
+        values = [metric_value(m, band.metric) for m in rows]
+        if all(v is None for v in values):  # e.g. a window beyond a shortened duration
+            out.append({'quantity': band.quantity, 'condition': band.condition,
+                        'source': band.source, 'passed': 0, 'runs': len(rows), 'share': None})
+            continue
+        passed = sum(check(v, band.op, band.limits) for v in values)
         out.append({'quantity': band.quantity, 'condition': band.condition,
                     'source': band.source, 'passed': int(passed), 'runs': len(rows),
-                    'share': passed / len(rows) if rows else None})
+                    'share': passed / len(rows)})
     return out
+
+
+def worst_text(worst: dict[str, Any]) -> str:
+    """Return the worst case's objective in words: its value, ``diverged`` or ``no value``."""
+    if worst['diverged']:
+        return 'diverged'
+    if worst['value'] is None:
+        return 'no value (the run never met it, e.g. never settled)'
+    return f"{worst['value']:.4g}"
 
 
 def _fmt(value: Any) -> str:
@@ -124,7 +139,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     worst = summary.get('worst')
     if worst:
         values = ', '.join(f'{k} = {_fmt(v)}' for k, v in worst['values'].items())
-        state = 'diverged' if worst['diverged'] else _fmt(worst['value'])
+        state = worst_text(worst)
         lines += ['## Worst case', '', f"Run {worst['run']}: {summary['objective']} = {state}, "
                   f'at {values}.', '']
     if summary['percentiles']:

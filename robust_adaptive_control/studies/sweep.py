@@ -35,6 +35,7 @@ import uuid
 import numpy as np
 from robust_adaptive_control.batch.batch_runs import run_batch
 from robust_adaptive_control.scenarios import build_law
+from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.studies import results as res
 from robust_adaptive_control.studies.study import parse_study
 from robust_adaptive_control.studies.study import Study
@@ -44,6 +45,7 @@ from robust_adaptive_control.studies.summary import summary_markdown
 REFUSED = 'refused'
 MANIFEST = 'study.json'
 CHUNKS = 'chunks'
+OUTPUTS = ('results.parquet', 'results.csv', 'summary.json', 'summary.md', 'figures')
 
 
 def chunk_columns(study: Study) -> list[str]:
@@ -63,7 +65,8 @@ def run_chunk(source: Mapping[str, Any], start: int, values: Mapping[str, np.nda
     :param fixed: values applied to every run on top of the study's own ``fixed`` (the gains
         of a tuning trial); None for none.
     :return: the table, one row per run. A run whose values the plant or the law refuse
-        (an unstable gain at this dt, say) gets the reason in ``refused`` and NaN metrics.
+        (an unstable gain at this dt, a plant too stiff for dt, a start out of reach) gets the
+        reason in ``refused`` and NaN metrics.
     """
     study = parse_study(source)
     count = len(next(iter(values.values()))) if values else 0
@@ -72,6 +75,7 @@ def run_chunk(source: Mapping[str, Any], start: int, values: Mapping[str, np.nda
     for i in range(count):
         try:
             scenario = study.scenario_for({**extra, **{k: float(v[i]) for k, v in values.items()}})
+            build_plant(scenario)  # the start is reachable, the plant resolved at dt
             build_law(scenario)
         except ValueError as exc:
             scenarios.append(None)
@@ -169,12 +173,19 @@ class Executor:
                 yield i, fn(*job)
             return
         from distributed import as_completed
+        from distributed import KilledWorker
         futures = [self.client.submit(fn, *job, key=key, pure=False)
                    for job, key in zip(jobs, keys, strict=True)]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for future in as_completed(futures):
-                yield index[future.key], future.result()
+                try:
+                    table = future.result()
+                except KilledWorker as exc:
+                    raise ValueError(f'a chunk was running on every worker that died ({exc}); '
+                                     f'the finished chunks are kept, start the study again'
+                                     ) from None
+                yield index[future.key], table
         finally:  # a study stopped early leaves nothing running on the cluster
             for future in futures:
                 if not future.done():
@@ -205,13 +216,21 @@ def _manifest(study: Study) -> dict[str, Any]:
             'chunk_size': study.chunk_size, 'study': study.source}
 
 
-def prepare_output(study: Study, output: Path) -> None:
+def prepare_output(study: Study, output: Path, restart: bool = False) -> None:
     """
     Create the output folder, or check that it holds this same study (to resume it).
 
-    :raises ValueError: the folder holds another study's results, or is not a study folder.
+    :param restart: a study folder's chunks and manifest are removed first (any study's).
+    :raises ValueError: the folder holds another study's results (without ``restart``), or is
+        not a study folder.
     """
     manifest = output / MANIFEST
+    if restart and manifest.is_file():
+        remove_chunks(output)
+        for name in OUTPUTS:
+            path = output / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+        manifest.unlink()
     if output.exists():
         if not manifest.is_file():
             if any(output.iterdir()):
@@ -272,14 +291,15 @@ def evaluate(study: Study, executor: Executor, *, fixed: Mapping[str, float] | N
 
 
 def sweep(study: Study, output: Path, executor: Executor, *, csv: bool = False,
-          figures: bool = True, progress: bool = True) -> SweepOutcome:
+          figures: bool = True, progress: bool = True, restart: bool = False) -> SweepOutcome:
     """
     Run (or resume) the study into ``output`` and write its results, summary and figures.
 
-    :raises ValueError: the output folder holds another study.
+    :param restart: forget the chunks the folder holds (of this or another study) first.
+    :raises ValueError: the output folder holds another study (without ``restart``).
     """
     output = Path(output)
-    prepare_output(study, output)
+    prepare_output(study, output, restart)
     bounds = chunk_bounds(study)
     finished = {i: res.read_parquet(chunk_path(output, i)) for i in range(len(bounds))
                 if chunk_path(output, i).is_file()}

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 from robust_adaptive_control.studies.study import apply
+from robust_adaptive_control.studies.study import gain_parameters
 from robust_adaptive_control.studies.study import Study
 from robust_adaptive_control.studies.summary import objective_values
 from robust_adaptive_control.studies.summary import statistic
@@ -93,7 +94,7 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
     def objective(trial: Any) -> float:
         gains = {p.name: _suggest(trial, p) for p in spec.parameters}
         try:
-            apply(study.base, gains)  # the gains dataclass checks its fields
+            tuned_scenario(study, gains)  # the gains (with the torque limit) check their fields
             table = evaluate(study, executor, fixed=gains)
             value, peak = score(study, table)
             refused = bool(np.all([bool(r) for r in table['refused']]))
@@ -122,17 +123,25 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
 
 
 def tuned_scenario(study: Study, gains: dict[str, float]) -> Any:
-    """Return the base scenario (no varied values) with the tuned gains and the torque limit."""
-    return apply(study.base, {**gains, 'torque_limit': study.tune.torque_limit})
+    """
+    Return the controller that was tuned, on the base scenario's plant.
+
+    The base scenario with the study's fixed gains (its fixed plant and disturbance values are
+    the uncertainty set's, not the controller's), the tuned gains and the torque limit as the
+    saturation.
+    """
+    names = set(gain_parameters(study.base))
+    fixed = {k: v for k, v in study.fixed.items() if k in names}
+    return apply(study.base, {**fixed, **gains, 'torque_limit': study.tune.torque_limit})
 
 
 def params_file(study: Study, gains: dict[str, float]) -> dict[str, Any]:
     """
     Return the controller parameters of the tuned gains (a ROS 2 parameter file's mapping).
 
-    The whole gain vectors of the tuned scenario are written (tuned elements and the rest at the
-    base values), under the controller's parameter names (config/controller.yaml), and its
-    saturation is the tuning's torque limit.
+    Every gain of the tuned controller (:func:`tuned_scenario`) is written, whole vectors and
+    the law's switches (robust term, adaptation), under the controller's parameter names
+    (config/controller.yaml), and its saturation is the tuning's torque limit.
     """
     scenario = tuned_scenario(study, gains)
     g = scenario.gains
@@ -142,14 +151,19 @@ def params_file(study: Study, gains: dict[str, float]) -> dict[str, Any]:
         section = {'lambda': [float(v) for v in g.lam], 'k': [float(v) for v in g.k]}
         if scenario.law == 'cartesian':
             section.update(gamma=[float(v) for v in g.gamma], sigma=float(g.sigma),
-                           eps=float(g.eps))
+                           eps=float(g.eps), robust=bool(g.robust))
         params = {'cartesian': section,
                   'arm': {'torque_limit': [limit] * len(scenario.real.active)}}
     else:
         section = {'a0': float(g.a0), 'a1': float(g.a1), 'b': float(g.b)}
         if scenario.law == 'mrac':
+            q11, q12, q22 = g.q
+            if q12 != 0.0:
+                raise ValueError('the controller takes a diagonal Q (q11, q22); this law has '
+                                 f'q12 = {q12}')
             section.update(gamma=[float(v) for v in g.gamma], f_max=float(g.f_max),
-                           phi=float(g.phi))
+                           phi=float(g.phi), q=[float(q11), float(q22)],
+                           robust=bool(g.robust), adaptation=bool(g.adaptation))
             params = {'mrac': section}
         else:
             params = {'mrac': section, 'pd': {'kp': float(g.kp), 'kd': float(g.kd)}}

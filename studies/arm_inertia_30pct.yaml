@@ -30,3 +30,5 @@ tune:
     lam_y: {range: [5.0, 20.0]}
     k_x: {range: [5.0, 20.0]}
     k_y: {range: [5.0, 20.0]}
+    gamma: {range: [0.2, 4.0]}   # all five adaptation gains
+    sigma: {range: [0.01, 0.5]}

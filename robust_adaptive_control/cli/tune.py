@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from robust_adaptive_control.analysis.metrics import metrics
 from robust_adaptive_control.cli.analyze import analyze_log
+from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
+from robust_adaptive_control.cli.demo_report import EXIT_OK
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.scenarios import run_scenario
@@ -79,11 +81,19 @@ def verify(study: Study, gains: dict[str, float], params: Path, folder: Path) ->
            '--lockstep', '--duration', repr(duration), '--controller-params', str(params),
            '--output', str(folder), '--no-figures']
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
-    (folder.parent / 'verify_demo.log').write_text(proc.stdout + proc.stderr, encoding='utf-8')
-    if proc.returncode != 0:
-        raise ValueError(f'the lockstep demo failed (exit {proc.returncode}); see '
-                         f'{folder.parent / "verify_demo.log"}')
+    log = folder.parent / 'verify_demo.log'
+    log.write_text(proc.stdout + proc.stderr, encoding='utf-8')
+    # 3: the run ended but its verdict is FAIL: the paper's bands are the nominal gains'
+    # (tuned gains may leave one, a torque peak above the nominal 10 N m, say); the run still
+    # counts here, where the question is whether the loop reproduces the headless metrics.
+    if proc.returncode not in (EXIT_OK, EXIT_BAD_RUN):
+        raise ValueError(f'the lockstep demo failed (exit {proc.returncode}); see {log}')
     record = json.loads((folder / 'metrics.json').read_text(encoding='utf-8'))[scenario]
+    if not record.get('ended'):
+        raise ValueError(f'the lockstep demo did not reach the end of the reference; see {log}')
+    verdict = [line for line in proc.stdout.splitlines() if line.startswith('demo: ')]
+    if verdict:
+        print(f'{PROG}: the lockstep run: {verdict[-1][len("demo: "):]}', file=sys.stderr)
     model = DEMO_SCENARIOS[scenario].model
     log, _ = analyze_log(record['bag'], model=model,
                          arm_yaml=config_file('simulator') if model == 'arm' else None)
@@ -114,7 +124,8 @@ def _write(output: Path, study: Study, outcome: Any) -> Path:
     if outcome.gains is not None:
         header = (f'# Gains tuned by `tune` on study {study.name!r}: {study.tune.statistic} of '
                   f'{study.objective} = {outcome.value:.6g} over {study.runs} runs\n'
-                  f'# (the study\'s own gains: {outcome.baseline["value"]:.6g}); peak torque '
+                  f'# (the study\'s own gains: {outcome.baseline["value"]:.6g}, '
+                  f'{outcome.baseline["unbounded"]} run(s) diverged); peak torque '
                   f'{outcome.peak:.4g} N m <= {study.tune.torque_limit:g} N m.\n'
                   f'# Use: ros2 run robust_adaptive_control controller --ros-args --params-file '
                   f'<config> --params-file {path.name}\n')
@@ -152,9 +163,11 @@ def main(argv: list[str] | None = None) -> int:
                              f'met the objective, or had gains the law refuses; see '
                              f'{output / "tune.json"}')
         gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
+        base = outcome.baseline
+        before = (f'{base["unbounded"]} run(s) diverged' if base['unbounded']
+                  else f'{base["value"]:.4g}')
         print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
-              f'(the study\'s gains: {outcome.baseline["value"]:.4g}), peak torque '
-              f'{outcome.peak:.4g} N m')
+              f"(the study's gains: {before}), peak torque {outcome.peak:.4g} N m")
         print(f'{PROG}: wrote {path}', file=sys.stderr)
         if args.verify:
             bad = verify(study, outcome.gains, path, output / 'verify_demo')

@@ -156,6 +156,10 @@ class Executor:
         except (OSError, TimeoutError) as exc:
             raise ValueError(f'cannot reach the Dask scheduler {self.scheduler}: {exc}'
                              ) from None
+        except RuntimeError as exc:  # the worker processes did not start
+            raise ValueError(f'cannot start the local Dask cluster ({exc}); a script that starts '
+                             f'one must do so under `if __name__ == "__main__":` (its worker '
+                             f'processes import the script)') from None
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -6,8 +6,10 @@ with them (the same uncertainty set, the same chunks and executor as ``sweep``) 
 chosen statistic of the objective over the runs (``max``: the worst case). The torque limit is a
 constraint, not a clip: a trial whose largest peak torque over the runs exceeds
 ``tune.torque_limit`` is infeasible (optuna's constrained TPE), so the tuned gains never lean on
-saturation. A trial whose gains the law refuses, or with a diverged run, scores
-:data:`PENALTY`. :func:`params_file` writes the best gains as a ROS 2 parameter file for the
+saturation. A trial whose gains the law refuses scores :data:`PENALTY`; one with diverged runs
+(or runs that never meet the objective) scores :data:`PENALTY` plus their number and is
+infeasible by :data:`DIVERGED_EXCESS` per run, so the search still learns which gains diverge
+less. :func:`params_file` writes the best gains as a ROS 2 parameter file for the
 controller node (with the torque limit as its saturation).
 """
 
@@ -27,6 +29,7 @@ from robust_adaptive_control.studies.sweep import evaluate
 from robust_adaptive_control.studies.sweep import Executor
 
 PENALTY = 1e3  # score of a trial that is refused or diverges (the objective's units)
+DIVERGED_EXCESS = 1e3  # N m of constraint violation per diverged run
 
 
 @dataclass
@@ -53,15 +56,26 @@ def _peak_column(study: Study) -> str:
     return 'torque_peak_max' if study.base.model == 'arm' else 'input_peak'
 
 
-def score(study: Study, table: dict[str, np.ndarray]) -> tuple[float, float]:
-    """(statistic of the objective, largest peak torque) of one evaluated set of runs."""
+def score(study: Study, table: dict[str, np.ndarray]) -> tuple[float, float, int]:
+    """
+    Return (statistic of the objective, largest peak torque, diverged runs) of a set of runs.
+
+    The peak is over the runs that stayed bounded (+inf when none did). With a diverged run (or
+    one that never met the objective) the statistic is :data:`PENALTY` plus the number of such
+    runs, so that the search still sees which gains diverge less.
+    """
     values = objective_values(table, study.objective)
-    if np.isnan(values).all() or np.isinf(values).any():
-        return PENALTY, math.inf
+    kept = ~np.isnan(values)
+    bounded = kept & np.isfinite(values)
+    unbounded = int((kept & ~bounded).sum())
+    peaks = np.asarray(table[_peak_column(study)], dtype=float)[bounded]
+    peak = float(np.nanmax(peaks)) if peaks.size and not np.isnan(peaks).all() else math.inf
+    if not kept.any():
+        return PENALTY, math.inf, 0
+    if unbounded:
+        return PENALTY + unbounded, peak, unbounded
     value = statistic(values, study.tune.statistic)
-    peaks = np.asarray(table[_peak_column(study)], dtype=float)
-    peaks = peaks[~np.isnan(values)]
-    return (value if math.isfinite(value) else PENALTY), float(np.nanmax(peaks))
+    return (value if math.isfinite(value) else PENALTY), peak, 0
 
 
 def _suggest(trial: Any, parameter: Any) -> float:
@@ -86,7 +100,7 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
     if spec is None:
         raise ValueError(f'study {study.name!r} has no "tune:" section')
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    base_value, base_peak = score(study, evaluate(study, executor))
+    base_value, base_peak, base_unbounded = score(study, evaluate(study, executor))
     sampler = optuna.samplers.TPESampler(seed=spec.seed)
     search = optuna.create_study(direction='minimize', sampler=sampler)
     records: list[dict[str, Any]] = []
@@ -96,19 +110,23 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
         try:
             tuned_scenario(study, gains)  # the gains (with the torque limit) check their fields
             table = evaluate(study, executor, fixed=gains)
-            value, peak = score(study, table)
+            value, peak, unbounded = score(study, table)
             refused = bool(np.all([bool(r) for r in table['refused']]))
         except ValueError:
-            value, peak, refused = PENALTY, math.inf, True
-        excess = peak - spec.torque_limit if math.isfinite(peak) else 1e6
-        trial.set_constraint('torque_excess', excess)  # feasible when <= 0
+            value, peak, unbounded, refused = PENALTY, math.inf, 0, True
+        # Feasible when <= 0: the peak within the limit and no run unbounded; graded, so that
+        # the sampler learns from infeasible trials too.
+        excess = ((peak - spec.torque_limit) if math.isfinite(peak) else DIVERGED_EXCESS) + (
+            DIVERGED_EXCESS * unbounded)
+        trial.set_constraint('torque_excess', excess)
         records.append({'trial': trial.number, 'gains': gains, 'value': value,
-                        'peak': peak if math.isfinite(peak) else None,
+                        'peak': peak if math.isfinite(peak) else None, 'unbounded': unbounded,
                         'feasible': excess <= 0.0 and value < PENALTY, 'refused': refused})
         if progress:
-            print(f'tune: trial {trial.number}: {study.tune.statistic} {study.objective} = '
-                  f'{value:.4g}, peak torque {peak:.4g} N m'
-                  + ('' if excess <= 0.0 else ' (over the limit)'), flush=True)
+            state = (f'{unbounded} run(s) diverged' if unbounded else
+                     f'{study.tune.statistic} {study.objective} = {value:.4g}')
+            print(f'tune: trial {trial.number}: {state}, peak torque {peak:.4g} N m'
+                  + ('' if excess <= 0.0 else ' (infeasible)'), flush=True)
         return value
 
     search.optimize(objective, n_trials=spec.trials if trials is None else trials)
@@ -118,7 +136,8 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
         gains=None if best is None else best['gains'],
         value=None if best is None else best['value'],
         peak=None if best is None else best['peak'],
-        baseline={'value': base_value, 'peak': base_peak if math.isfinite(base_peak) else None},
+        baseline={'value': base_value, 'peak': base_peak if math.isfinite(base_peak) else None,
+                  'unbounded': base_unbounded},
         trials=records)
 
 

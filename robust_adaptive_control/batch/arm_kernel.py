@@ -238,8 +238,8 @@ def _mismatch(p, ip, x, pinv, dm):
 
 
 @njit(cache=True)
-def _nan_max(current, value):
-    """np.max semantics: a NaN, once seen, stays."""
+def nan_max(current, value):
+    """Return the running maximum with np.max's semantics: a NaN, once seen, stays."""
     if value != value or current != current:
         return math.nan
     return value if value > current else current
@@ -337,15 +337,15 @@ def run_arm(fp, ip, ref, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
             if t >= RMS_START - TIME_SLACK:
                 a[SUM_SQ] += err * err
                 a[COUNT] += 1.0
-                a[ERR_MAX] = _nan_max(a[ERR_MAX], abs(err))
+                a[ERR_MAX] = nan_max(a[ERR_MAX], abs(err))
             if not err < SETTLE_BAND:
                 a[LAST_OUT] = k
             for i in range(r):
-                a[TORQUE_PEAK + i] = _nan_max(a[TORQUE_PEAK + i], abs(tau[i]))
+                a[TORQUE_PEAK + i] = nan_max(a[TORQUE_PEAK + i], abs(tau[i]))
             if jp >= 0:
                 a[PASSIVE_MIN] = _nan_min(a[PASSIVE_MIN], x[jp])
-                a[PASSIVE_MAX] = _nan_max(a[PASSIVE_MAX], x[jp])
-                a[PASSIVE_RATE] = _nan_max(a[PASSIVE_RATE], abs(x[3 + jp]))
+                a[PASSIVE_MAX] = nan_max(a[PASSIVE_MAX], x[jp])
+                a[PASSIVE_RATE] = nan_max(a[PASSIVE_RATE], abs(x[3 + jp]))
             if math.isfinite(det_real):
                 a[DET_MIN] = min(a[DET_MIN], abs(det_real))
             if math.isfinite(gdet):

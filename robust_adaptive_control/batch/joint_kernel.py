@@ -14,6 +14,7 @@ import math
 
 from numba import njit
 import numpy as np
+from robust_adaptive_control.batch.arm_kernel import nan_max
 
 # Float parameters per run, shape (B, N_FLOAT).
 ALPHA0, ALPHA1, BETA, F_V, F_C = 0, 1, 2, 3, 4  # the plant
@@ -75,13 +76,6 @@ def _rk4(p, th, w, u, d, dt):
 
 
 @njit(cache=True)
-def _nan_max(current, value):
-    if value != value or current != current:
-        return math.nan
-    return value if value > current else current
-
-
-@njit(cache=True)
 def run_joint(fp, ip, r, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
     """
     Run every row of the batch for ``steps`` control steps.
@@ -133,8 +127,8 @@ def run_joint(fp, ip, r, draws, hold, dt, steps, acc, trace_x, trace_u, trace):
                 a[SUM_SQ] += e * e
                 a[COUNT] += 1.0
             if t >= MAX_START - TIME_SLACK:
-                a[ERR_MAX] = _nan_max(a[ERR_MAX], abs(e))
-            a[INPUT_PEAK] = _nan_max(a[INPUT_PEAK], abs(u))
+                a[ERR_MAX] = nan_max(a[ERR_MAX], abs(e))
+            a[INPUT_PEAK] = nan_max(a[INPUT_PEAK], abs(u))
             if mrac:
                 finite = math.isfinite(k0) and math.isfinite(k1) and math.isfinite(k2)
                 if finite or k == steps - 1 and a[GAINS_SEEN] == 0.0:

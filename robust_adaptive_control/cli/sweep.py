@@ -23,18 +23,23 @@ from robust_adaptive_control.studies.sweep import sweep
 PROG = 'sweep'
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the command line of ``sweep``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0].strip())
-    parser.add_argument('study', type=Path, help='the study file (YAML, docs/studies.md)')
-    parser.add_argument('-o', '--output', type=Path, metavar='DIR',
-                        help='output folder (default: study_<name> in the current folder)')
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """Add the options that say where the runs go (``sweep`` and ``tune``)."""
     parser.add_argument('--scheduler', metavar='tcp://HOST:PORT',
                         help='run on this Dask scheduler instead of a local cluster')
     parser.add_argument('--workers', type=int, metavar='N',
                         help='local worker processes (default: one per core; 0: this process)')
     parser.add_argument('--connect-timeout', type=float, default=20.0, metavar='S',
                         help='how long to try to reach --scheduler (s, default 20)')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``sweep``."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('study', type=Path, help='the study file (YAML, docs/studies.md)')
+    parser.add_argument('-o', '--output', type=Path, metavar='DIR',
+                        help='output folder (default: study_<name> in the current folder)')
+    add_executor_options(parser)
     parser.add_argument('--csv', action='store_true', help='also write results.csv')
     parser.add_argument('--no-figures', action='store_true', help='do not draw the figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')

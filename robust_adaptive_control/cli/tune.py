@@ -25,6 +25,7 @@ from robust_adaptive_control.analysis.metrics import metrics
 from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
 from robust_adaptive_control.cli.demo_report import EXIT_OK
+from robust_adaptive_control.cli.sweep import add_executor_options
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.scenarios import run_scenario
@@ -47,12 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('-o', '--output', type=Path, metavar='DIR',
                         help='output folder (default: tune_<name> in the current folder)')
     parser.add_argument('--trials', type=int, metavar='N', help='trials (default: tune.trials)')
-    parser.add_argument('--scheduler', metavar='tcp://HOST:PORT',
-                        help='run on this Dask scheduler instead of a local cluster')
-    parser.add_argument('--workers', type=int, metavar='N',
-                        help='local worker processes (default: one per core; 0: this process)')
-    parser.add_argument('--connect-timeout', type=float, default=20.0, metavar='S',
-                        help='how long to try to reach --scheduler (s, default 20)')
+    add_executor_options(parser)
     parser.add_argument('--verify', action='store_true',
                         help='run a lockstep demo with the tuned gains and compare its metrics '
                         'with the headless run')

@@ -238,6 +238,35 @@ def test_bad_thresholds_are_refused(args, capsys, tmp_path):
     assert 'demo: error:' in capsys.readouterr().err
 
 
+def test_a_controller_params_file_goes_after_the_config_file(tmp_path):
+    from robust_adaptive_control.cli.demo_processes import ros_arguments
+    params = tmp_path / 'gains.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    cartesian:\n      lambda: [8.0, 8.0]\n')
+    options = parse_options(['--output', str(tmp_path / 'run'), '--controller-params',
+                             str(params)])
+    assert options.params_files('controller') == (params.resolve(),)
+    assert options.params_files('simulator') == ()
+    args = ros_arguments('controller', {'law': 'cartesian'}, options.params_files('controller'))
+    files = [args[i + 1] for i, a in enumerate(args) if a == '--params-file']
+    assert files[0].endswith('config/controller.yaml') and files[1] == str(params.resolve())
+    assert args.index('-p') > args.index(str(params.resolve()))
+
+
+@pytest.mark.parametrize(('text', 'reason'), [
+    (None, 'cannot read'), ('a: [unclosed\n', 'not valid YAML'),
+    ('cartesian:\n  lambda: [8.0, 8.0]\n', 'not a ROS 2 parameter file')])
+def test_a_bad_controller_params_file_is_refused_with_the_reason(text, reason, capsys,
+                                                                 tmp_path):
+    params = tmp_path / 'gains.yaml'
+    if text is not None:
+        params.write_text(text)
+    with pytest.raises(SystemExit) as exc:
+        parse_options(['--output', str(tmp_path / 'run'), '--controller-params', str(params)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert '--controller-params' in err and reason in err
+
+
 # ---- priorities ----------------------------------------------------------------------------
 
 

@@ -272,6 +272,7 @@ def test_scheduler_and_worker_processes_survive_a_killed_worker(tmp_path):
         log.close()
 
 
+@pytest.mark.slow
 def test_the_sweep_command_runs_a_study_and_reports(tmp_path):
     study_file = tmp_path / 'study.yaml'
     study_file.write_text(yaml.safe_dump(ARM | {'runs': 4}))

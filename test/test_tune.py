@@ -87,6 +87,7 @@ def test_tune_verify_reproduces_the_headless_metrics_in_the_lockstep_demo(tmp_pa
                - base) > 1e-3 * base
 
 
+@pytest.mark.slow
 def test_tune_refuses_a_study_without_a_tune_section(tmp_path):
     study_file = tmp_path / 'study.yaml'
     study_file.write_text(yaml.safe_dump({k: v for k, v in STUDY.items() if k != 'tune'}))

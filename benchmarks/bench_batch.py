@@ -18,7 +18,10 @@ import statistics
 import tempfile
 import time
 
+from numba import njit
 import numpy as np
+from robust_adaptive_control.batch.arm_kernel import N_FLOAT
+from robust_adaptive_control.batch.arm_kernel import rk4
 from robust_adaptive_control.batch.batch_runs import run_batch
 from robust_adaptive_control.scenarios import get_scenario
 from robust_adaptive_control.scenarios import run_scenario
@@ -83,26 +86,31 @@ def main() -> None:
               f'worker(s): {_spread(walls)} s, {_spread(rate)} x real time aggregate '
               f'(cluster start {start:.1f} s, not included)')
     # The alternative measured first: numpy over the batch axis (the plant step alone).
-    from robust_adaptive_control.batch import arm_kernel
     arm = get_scenario('arm_default')
-    fp = np.zeros(arm_kernel.N_FLOAT)
+    fp = np.zeros(N_FLOAT)
     from robust_adaptive_control.dynamics.arm3 import Arm3
     a = Arm3(arm.real)
     fp[:12] = (a.k11, a.k22, a.k33, a.A, a.B, a.Cc, a.f1, a.f2, a.f3, a.l1, a.l2, a.l3)
-    x = np.array([0.1, 1.2, 1.5, 0.3, -0.2, 0.5])
-    n = 20000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        arm_kernel.rk4(fp, x, 0.1, 0.2, 0.0, 1e-3)
-    compiled = (time.perf_counter() - t0) / n
     batch = 2000
+    xs2 = np.tile([0.1, 1.2, 1.5, 0.3, -0.2, 0.5], (batch, 1))
+    _compiled_steps(fp, xs2, 1)  # compile
+    t0 = time.perf_counter()
+    _compiled_steps(fp, xs2, 50)
+    compiled = (time.perf_counter() - t0) / 50 / batch
     xs = [np.full(batch, v) for v in (0.1, 1.2, 1.5, 0.3, -0.2, 0.5)]
     t0 = time.perf_counter()
     for _ in range(50):
         xs = _numpy_rk4(a, xs, 1e-3)
     vectorised = (time.perf_counter() - t0) / 50 / batch
-    print(f'plant RK4 step per run: compiled {compiled * 1e9:.0f} ns (a call from Python, '
-          f'upper bound), numpy over a batch of {batch}: {vectorised * 1e9:.0f} ns')
+    print(f'plant RK4 step per run, batch of {batch}: compiled loop {compiled * 1e9:.0f} ns, '
+          f'numpy over the batch axis {vectorised * 1e9:.0f} ns')
+
+
+@njit
+def _compiled_steps(fp, xs, steps):
+    for _ in range(steps):
+        for b in range(xs.shape[0]):
+            rk4(fp, xs[b], 0.1, 0.2, 0.0, 1e-3)
 
 
 def _numpy_rk4(a, xs, dt):

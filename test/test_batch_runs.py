@@ -188,3 +188,15 @@ def test_a_plant_too_stiff_for_dt_is_refused_as_by_the_single_run():
     with pytest.raises(ValueError, match='fastest mode') as batch:
         run_batch([stiff])
     assert str(batch.value) == str(single.value)
+
+
+@pytest.mark.slow
+def test_joint_runs_past_the_100_s_window_equal_their_single_runs():
+    # error_max_after_100s has a value only past 100 s: the MRAC with a disturbance and the PD
+    # baseline, 101 s each.
+    runs = [replace(get_scenario(name), duration=101.0) for name in ('mrac_disturbance',
+                                                                       'mrac_pd')]
+    result = run_batch(runs, trace=True)
+    for i, run in enumerate(runs):
+        assert result.metrics[i]['error_max_after_100s'] is not None
+        assert_run_equal(run, result, i)

@@ -20,6 +20,13 @@ def _study(**changes):
     return data
 
 
+@pytest.mark.parametrize('path', sorted(EXAMPLE.parent.glob('*.yaml')), ids=lambda p: p.name)
+def test_every_shipped_study_file_loads(path):
+    study = load_study(path)
+    assert study.runs >= 1 and study.names
+    assert study.name == path.stem
+
+
 def test_the_example_study_loads():
     study = load_study(EXAMPLE)
     assert study.runs == 1000 and study.scenario == 'arm_default'

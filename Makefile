@@ -23,7 +23,7 @@ VENV_FLAGS :=
 ROS_REQS := -r requirements-ros.txt
 endif
 
-.PHONY: venv test lint demo reproduce bench soak soak-rss clean
+.PHONY: venv test test-quick lint demo reproduce bench soak soak-rss clean
 
 venv: $(STAMP)
 
@@ -40,6 +40,11 @@ lint: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest $(ARGS)
+
+# The quick loop while developing: no full-length demo or reproduction, on two pytest-xdist
+# workers (one test module per worker). Not what CI runs; `make test` is.
+test-quick: $(STAMP)
+	$(PY) -m pytest -m "not slow" -n 2 --dist loadfile $(ARGS)
 
 demo: $(STAMP)
 	$(PY) -m robust_adaptive_control.cli.demo $(ARGS)

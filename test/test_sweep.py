@@ -175,6 +175,22 @@ def test_figures_of_a_table_with_every_run_refused_are_none(arm_local, tmp_path)
     assert draw_figures(study, table, tmp_path / 'figures') == []
 
 
+def test_restart_refuses_a_folder_with_other_files_before_removing_anything(tmp_path):
+    out = tmp_path / 'arm'
+    sweep(parse_study(ARM | {'runs': 4}), out, Executor(workers=0), progress=False,
+          figures=False)
+    (out / 'notes.txt').write_text('mine')
+    (out / 'results.parquet.1.abc.part').write_text('cut short')
+    before = sorted(p.name for p in out.rglob('*'))
+    with pytest.raises(ValueError, match=r'not a study.s \(notes.txt\)'):
+        sweep(parse_study(ARM), out, Executor(workers=0), progress=False, restart=True)
+    assert sorted(p.name for p in out.rglob('*')) == before
+    (out / 'notes.txt').unlink()
+    sweep(parse_study(ARM), out, Executor(workers=0), progress=False, figures=False,
+          restart=True)
+    assert not list(out.glob('*.part'))
+
+
 def test_restart_starts_a_changed_study_again(arm_local, tmp_path):
     out = tmp_path / 'arm'
     sweep(parse_study(ARM | {'runs': 4}), out, Executor(workers=0), progress=False,

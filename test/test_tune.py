@@ -39,6 +39,34 @@ def test_a_torque_limit_no_trial_meets_leaves_no_gains():
     assert outcome.gains is None and not any(t['feasible'] for t in outcome.trials)
 
 
+def test_an_executor_failure_ends_the_tuning_instead_of_scoring_a_trial():
+    from robust_adaptive_control.studies.sweep import ExecutorError
+
+    class Dying(Executor):
+        calls = 0
+
+        def map(self, fn, jobs, keys):
+            Dying.calls += 1
+            if Dying.calls > 2:  # the baseline's chunks, then the first trial's
+                raise ExecutorError('every worker died')
+            return super().map(fn, jobs, keys)
+
+    with pytest.raises(ExecutorError, match='every worker died'):
+        tune(parse_study(STUDY), Dying(workers=0))
+
+
+def test_score_counts_unbounded_runs_and_takes_the_peak_of_every_run_that_did_not_diverge():
+    import numpy as np
+    from robust_adaptive_control.studies.tune import score
+    study = parse_study(STUDY | {'objective': 'settle_time_1cm'})
+    table = {'settle_time_1cm': np.array([0.3, np.nan, 0.4, np.nan]),
+             'torque_peak_max': np.array([5.0, 900.0, 6.0, np.inf]),
+             'diverged': np.array([False, False, False, True]),
+             'refused': np.array(['', '', '', ''], dtype=object)}
+    value, peak, unbounded = score(study, table)
+    assert (value, peak, unbounded) == (PENALTY + 2, 900.0, 2)
+
+
 def test_the_parameter_file_holds_the_whole_tuned_gain_vectors():
     study = parse_study(STUDY)
     params = params_file(study, {'lam_x': 7.5, 'k_y': 12.0})['/**']['ros__parameters']

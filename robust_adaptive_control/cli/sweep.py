@@ -18,6 +18,7 @@ import sys
 from robust_adaptive_control.studies.study import load_study
 from robust_adaptive_control.studies.summary import worst_text
 from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.sweep import ExecutorError
 from robust_adaptive_control.studies.sweep import sweep
 
 PROG = 'sweep'
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                   f'{study.chunk_size} on {executor.description} -> {output}', file=sys.stderr)
             outcome = sweep(study, output, executor, csv=args.csv, figures=not args.no_figures,
                             progress=not args.no_progress, restart=args.restart)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ExecutorError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
     if outcome.reused:

@@ -32,6 +32,7 @@ from robust_adaptive_control.scenarios import run_scenario
 from robust_adaptive_control.studies.study import load_study
 from robust_adaptive_control.studies.study import Study
 from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.sweep import ExecutorError
 from robust_adaptive_control.studies.tune import params_file
 from robust_adaptive_control.studies.tune import tune
 from robust_adaptive_control.studies.tune import tuned_scenario
@@ -172,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                                  + '; '.join(bad))
             print(f'verified: the lockstep demo with {path.name} gives the headless metrics '
                   f'(rtol {RTOL:g})')
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ExecutorError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
     return 0

@@ -99,6 +99,14 @@ class Parameter:
     values: tuple[float, ...] = ()
     points: int | None = None
 
+    def count(self) -> int:
+        """Return the number of grid values of this parameter (without building them)."""
+        if self.kind == 'values':
+            return len(self.values)
+        if self.kind == 'integers':
+            return int(self.high) - int(self.low) + 1
+        return int(self.points or 0)
+
     def grid(self) -> np.ndarray:
         """Return the grid values of this parameter."""
         if self.kind == 'values':
@@ -229,6 +237,9 @@ def _parameter(study: str, name: str, spec: Any, model: str, sampling: str,
                          f'{", ".join(KINDS)} (and "points" for a grid range); got '
                          f'{sorted(spec)}')
     kind = kinds[0]
+    if 'points' in spec and (kind != 'range' or sampling != 'grid'):
+        raise ValueError(f'study {study!r}: {name}.points belongs to a range of a grid study '
+                         f'(here: {kind}, {sampling}); drop it')
     body = spec[kind]
     if not isinstance(body, (list, tuple)) or not body:
         raise ValueError(f'study {study!r}: {name}.{kind} must be a non-empty list')
@@ -319,7 +330,7 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
     if sampling == 'grid':
         if 'runs' in data:
             raise ValueError(f'study {name!r}: a grid has as many runs as points; drop "runs"')
-        runs = math.prod(len(p.grid()) for p in parameters)
+        runs = math.prod(p.count() for p in parameters)
     else:
         runs = data.get('runs')
         if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
@@ -342,7 +353,18 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
         if key not in allowed:
             raise ValueError(f'study {name!r}: unknown fixed parameter {key!r}; choose from '
                              f'{", ".join(allowed)}')
-        fixed[str(key)] = _number(name, f'fixed.{key}', value)
+        value = _number(name, f'fixed.{key}', value)
+        if key in _INTEGER_PARAMETERS and (value != int(value) or value < 0):
+            raise ValueError(f'study {name!r}: fixed.{key} must be a non-negative integer '
+                             f'(got {value})')
+        if key in _NON_NEGATIVE and value < 0.0:
+            raise ValueError(f'study {name!r}: fixed.{key} must be >= 0 (got {value})')
+        fixed[str(key)] = value
+    _check_factors(name, base, list(fixed))
+    twice = sorted(set(fixed) & {p.name for p in parameters})
+    if twice:
+        raise ValueError(f'study {name!r}: {", ".join(twice)} is both fixed and varied; give it '
+                         f'in one of the two')
     duration = data.get('duration')
     if duration is not None:
         duration = _number(name, 'duration', duration)
@@ -351,12 +373,14 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
     objective = str(data.get('objective', DEFAULT_OBJECTIVE[base.model]))
     window = WINDOWS.get(objective)
     length = base.duration if duration is None else duration
-    if window is not None and not length > window:
-        raise ValueError(f'study {name!r}: the objective {objective} needs runs longer than '
-                         f'{window:g} s (the duration is {length:g} s)')
-    if objective not in scalar_metric_names(base.model):
-        raise ValueError(f'study {name!r}: objective {objective!r} is not a metric of the '
-                         f'{base.model}; choose from {", ".join(scalar_metric_names(base.model))}')
+    last = (max(1, round(length / base.dt)) - 1) * base.dt  # the last sample's time
+    if window is not None and not last >= window - 1e-9:
+        raise ValueError(f'study {name!r}: the objective {objective} needs samples at or after '
+                         f'{window:g} s (the last sample of a {length:g} s run is at {last:g} s)')
+    available = available_metrics(base)
+    if objective not in available:
+        raise ValueError(f'study {name!r}: objective {objective!r} is not a metric of '
+                         f'{base.name!r} (law {base.law}); choose from {", ".join(available)}')
     names = [p.name for p in parameters]
     heatmap = data.get('heatmap')
     if heatmap is not None:
@@ -367,10 +391,7 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
         heatmap = (str(heatmap[0]), str(heatmap[1]))
     tune = _tune(name, data.get('tune'), base)
     if tune is not None:
-        both = sorted(set(names) & {p.name for p in tune.parameters})
-        if both:
-            raise ValueError(f'study {name!r}: {", ".join(both)} is both varied and tuned; a '
-                             f'gain is either part of the uncertainty set or tuned')
+        _check_tuned(name, base, [*names, *fixed], [p.name for p in tune.parameters])
     study = Study(name=name, scenario=base.name, sampling=sampling, runs=int(runs), seed=seed,
                   parameters=parameters, fixed=fixed, duration=duration, chunk_size=chunk,
                   objective=objective, heatmap=heatmap,
@@ -379,6 +400,41 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
     build_plant(first)  # the plant and the law accept a first run
     build_law(first)
     return study
+
+
+def available_metrics(scenario: Scenario) -> tuple[str, ...]:
+    """Return the metric columns that have a value for this scenario's law and split."""
+    out = []
+    for metric in scalar_metric_names(scenario.model):
+        if metric.startswith(('theta_hat_final_',)) and scenario.law != 'cartesian':
+            continue
+        if metric.startswith('gains_final_') and scenario.law != 'mrac':
+            continue
+        if metric.startswith('torque_peak_') and metric[-1].isdigit() and (
+                int(metric[-1]) >= len(scenario.real.active)):
+            continue
+        if metric.startswith('passive_') and not scenario.real.passive_indices:
+            continue
+        out.append(metric)
+    return tuple(out)
+
+
+def _check_tuned(study: str, base: Scenario, given: list[str], tuned: list[str]) -> None:
+    """Refuse a tuned gain that the uncertainty set also sets (by alias too), and a limit."""
+    _, gain_map = GAINS[(base.model, base.law)]
+    if 'torque_limit' in given:
+        raise ValueError(f'study {study!r}: with "tune", the torque limit is tune.torque_limit, '
+                         f'a constraint; drop torque_limit from parameters and fixed')
+    for t in tuned:
+        field_t, index_t = gain_map[t]
+        for g in given:
+            if g not in gain_map:
+                continue
+            field_g, index_g = gain_map[g]
+            if field_g == field_t and (index_g == index_t or 'all' in (index_g, index_t)
+                                       or None in (index_g, index_t)):
+                raise ValueError(f'study {study!r}: {t} is tuned and {g} sets the same gain in '
+                                 f'the uncertainty set; a gain is either varied or tuned')
 
 
 def _check_factors(study: str, base: Scenario, names: list[str]) -> None:

@@ -111,6 +111,10 @@ def chunk_bounds(study: Study) -> list[tuple[int, int]]:
     return [(start, min(start + size, study.runs)) for start in range(0, study.runs, size)]
 
 
+class ExecutorError(RuntimeError):
+    """The executor lost a chunk for good (its workers died); finished chunks are kept."""
+
+
 class Executor:
     """
     Where chunks run: in this process, on a local Dask cluster, or on a given scheduler.
@@ -186,9 +190,9 @@ class Executor:
                 try:
                     table = future.result()
                 except KilledWorker as exc:
-                    raise ValueError(f'a chunk was running on every worker that died ({exc}); '
-                                     f'the finished chunks are kept, start the study again'
-                                     ) from None
+                    raise ExecutorError(f'a chunk was running on every worker that died '
+                                        f'({exc}); the finished chunks are kept, start the '
+                                        f'study again') from None
                 yield index[future.key], table
         finally:  # a study stopped early leaves nothing running on the cluster
             for future in futures:
@@ -230,10 +234,16 @@ def prepare_output(study: Study, output: Path, restart: bool = False) -> None:
     """
     manifest = output / MANIFEST
     if restart and manifest.is_file():
+        foreign = sorted(p.name for p in output.iterdir()
+                         if p.name not in (MANIFEST, CHUNKS, *OUTPUTS) and not _partial(p))
+        if foreign:  # checked before anything is removed
+            raise ValueError(f"{output} holds files that are not a study's "
+                             f'({", ".join(foreign)}); --restart removes only a study\'s own '
+                             f'files: move them or choose another --output')
         remove_chunks(output)
-        for name in OUTPUTS:
-            path = output / name
-            shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+        for path in output.iterdir():
+            if path.name in OUTPUTS or _partial(path):
+                shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
         manifest.unlink()
     if output.exists():
         if not manifest.is_file():
@@ -251,6 +261,11 @@ def prepare_output(study: Study, output: Path, restart: bool = False) -> None:
     (output / CHUNKS).mkdir(parents=True, exist_ok=True)
     manifest.write_text(json.dumps(_manifest(study), indent=2, default=str) + '\n',
                         encoding='utf-8')
+
+
+def _partial(path: Path) -> bool:
+    """Whether ``path`` is a write of ours that was cut short (:func:`.write_parquet`)."""
+    return path.is_file() and path.name.endswith('.part')
 
 
 def chunk_path(output: Path, index: int) -> Path:
@@ -317,12 +332,13 @@ def sweep(study: Study, output: Path, executor: Executor, *, csv: bool = False,
         res.write_csv(table, output / 'results.csv')
     summary = summarize(study, table)
     summary['executor'] = executor.description
-    (output / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
-    (output / 'summary.md').write_text(summary_markdown(summary), encoding='utf-8')
+    summary['figures'] = []
     if figures:
         from robust_adaptive_control.studies.study_figures import draw_figures
         summary['figures'] = [str(p.relative_to(output))
                               for p in draw_figures(study, table, output / 'figures')]
+    (output / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+    (output / 'summary.md').write_text(summary_markdown(summary), encoding='utf-8')
     return SweepOutcome(table, summary, output, len(finished), len(bounds) - len(finished))
 
 

@@ -8,9 +8,9 @@ constraint, not a clip: a trial whose largest peak torque over the runs exceeds
 ``tune.torque_limit`` is infeasible (optuna's constrained TPE), so the tuned gains never lean on
 saturation. A trial whose gains the law refuses scores :data:`PENALTY`; one with diverged runs
 (or runs that never meet the objective) scores :data:`PENALTY` plus their number and is
-infeasible by :data:`DIVERGED_EXCESS` per run, so the search still learns which gains diverge
-less. :func:`params_file` writes the best gains as a ROS 2 parameter file for the
-controller node (with the torque limit as its saturation).
+infeasible by :data:`DIVERGED_EXCESS` per run (more than any peak, capped at :data:`PEAK_CAP`),
+so the search still learns which gains diverge less. :func:`params_file` writes the best gains
+as a ROS 2 parameter file for the controller node (with the torque limit as its saturation).
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from robust_adaptive_control.studies.sweep import evaluate
 from robust_adaptive_control.studies.sweep import Executor
 
 PENALTY = 1e3  # score of a trial that is refused or diverges (the objective's units)
-DIVERGED_EXCESS = 1e3  # N m of constraint violation per diverged run
+PEAK_CAP = 1e5  # N m: a peak counts at most this much in the constraint
+DIVERGED_EXCESS = 1e6  # constraint violation per unbounded run: more than any capped peak
 
 
 @dataclass
@@ -58,18 +59,21 @@ def _peak_column(study: Study) -> str:
 
 def score(study: Study, table: dict[str, np.ndarray]) -> tuple[float, float, int]:
     """
-    Return (statistic of the objective, largest peak torque, diverged runs) of a set of runs.
+    Return (statistic of the objective, largest peak torque, unbounded runs) of a set of runs.
 
-    The peak is over the runs that stayed bounded (+inf when none did). With a diverged run (or
-    one that never met the objective) the statistic is :data:`PENALTY` plus the number of such
-    runs, so that the search still sees which gains diverge less.
+    The peak is over the runs that did not diverge (+inf when none). An unbounded run is one
+    that diverged or never met the objective (never settled, say); with any, the statistic is
+    :data:`PENALTY` plus their number, so that the search still sees which gains do better.
     """
     values = objective_values(table, study.objective)
-    kept = ~np.isnan(values)
+    kept = ~np.isnan(values)  # not refused
     bounded = kept & np.isfinite(values)
     unbounded = int((kept & ~bounded).sum())
-    peaks = np.asarray(table[_peak_column(study)], dtype=float)[bounded]
-    peak = float(np.nanmax(peaks)) if peaks.size and not np.isnan(peaks).all() else math.inf
+    # the peak of every run that stayed in the floats (one that never met the objective too)
+    alive = kept & ~np.asarray(table['diverged'], dtype=bool)
+    peaks = np.asarray(table[_peak_column(study)], dtype=float)[alive]
+    peaks = peaks[np.isfinite(peaks)]
+    peak = float(peaks.max()) if peaks.size else math.inf
     if not kept.any():
         return PENALTY, math.inf, 0
     if unbounded:
@@ -109,21 +113,25 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
         gains = {p.name: _suggest(trial, p) for p in spec.parameters}
         try:
             tuned_scenario(study, gains)  # the gains (with the torque limit) check their fields
+        except ValueError:
+            value, peak, unbounded, refused = PENALTY, math.inf, 0, True
+        else:  # the executor's own errors end the tuning (ExecutorError)
             table = evaluate(study, executor, fixed=gains)
             value, peak, unbounded = score(study, table)
             refused = bool(np.all([bool(r) for r in table['refused']]))
-        except ValueError:
-            value, peak, unbounded, refused = PENALTY, math.inf, 0, True
-        # Feasible when <= 0: the peak within the limit and no run unbounded; graded, so that
-        # the sampler learns from infeasible trials too.
-        excess = ((peak - spec.torque_limit) if math.isfinite(peak) else DIVERGED_EXCESS) + (
-            DIVERGED_EXCESS * unbounded)
+        # Feasible when <= 0: every run bounded and every peak within the limit. Graded, so that
+        # the sampler learns from infeasible trials too; an unbounded run outweighs any peak.
+        over = (min(peak, PEAK_CAP) if math.isfinite(peak) else PEAK_CAP) - spec.torque_limit
+        excess = over + DIVERGED_EXCESS * unbounded if unbounded or refused else over
+        if refused:
+            excess = max(excess, DIVERGED_EXCESS)
         trial.set_constraint('torque_excess', excess)
+        feasible = excess <= 0.0 and not refused and unbounded == 0
         records.append({'trial': trial.number, 'gains': gains, 'value': value,
                         'peak': peak if math.isfinite(peak) else None, 'unbounded': unbounded,
-                        'feasible': excess <= 0.0 and value < PENALTY, 'refused': refused})
+                        'feasible': feasible, 'refused': refused})
         if progress:
-            state = (f'{unbounded} run(s) diverged' if unbounded else
+            state = (f'{unbounded} run(s) diverged or never met the objective' if unbounded else
                      f'{study.tune.statistic} {study.objective} = {value:.4g}')
             print(f'tune: trial {trial.number}: {state}, peak torque {peak:.4g} N m'
                   + ('' if excess <= 0.0 else ' (infeasible)'), flush=True)

@@ -200,3 +200,16 @@ def test_joint_runs_past_the_100_s_window_equal_their_single_runs():
     for i, run in enumerate(runs):
         assert result.metrics[i]['error_max_after_100s'] is not None
         assert_run_equal(run, result, i)
+
+
+def test_keep_refused_marks_a_refused_run_and_runs_the_others():
+    base = _short(get_scenario('arm_default'))
+    unreachable = replace(base, initial_offset=(3.0, 0.0))
+    result = run_batch([base, unreachable, get_scenario('arm_failure_joint3')],
+                       keep_refused=True)
+    assert result.refused[0] == '' and 'out of reach' in result.refused[1]
+    assert 'without actuator failures' in result.refused[2]
+    assert result.metrics[1] == {} and result.metrics[2] == {}
+    assert_metrics_equal(result.metrics[0], metrics(run_scenario(base)))
+    with pytest.raises(ValueError, match='out of reach'):
+        run_batch([base, unreachable])

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from dataclasses import field
+from functools import lru_cache
 import math
 from math import pi
 from math import sqrt
@@ -59,12 +61,14 @@ class BatchResult:
     :param states: with ``trace``: per run the states (N, 2n) at t_k = k dt, else None.
     :param commands: with ``trace``: per run the commands after saturation (N, r), else None.
     :param diverged: per run, whether its final state is not finite.
+    :param refused: per run, the reason it was not run (with ``keep_refused``), else ``''``.
     """
 
     metrics: list[dict[str, Any]]
     diverged: list[bool]
     states: list[Array] | None = None
     commands: list[Array] | None = None
+    refused: list[str] = field(default_factory=list)
 
 
 def steps_of(scenario: Scenario) -> int:
@@ -104,33 +108,53 @@ def _check(scenario: Scenario) -> None:
                          f'(got {scenario.real.n})')
 
 
-def run_batch(scenarios: Sequence[Scenario], *, trace: bool = False) -> BatchResult:
+def _row(scenario: Scenario) -> tuple[list[float], list[int]]:
+    """Return the kernel's rows of one run, validated as run_scenario validates it."""
+    _check(scenario)
+    return (_arm_row if scenario.model == 'arm' else _joint_row)(scenario)
+
+
+def run_batch(scenarios: Sequence[Scenario], *, trace: bool = False,
+              keep_refused: bool = False) -> BatchResult:
     """
     Run every scenario headless, the batch through the compiled kernels.
 
     :param scenarios: the runs; an empty list gives an empty result.
     :param trace: also return each run's states and commands (memory: N x 9 floats per arm run).
+    :param keep_refused: a run that is refused does not stop the batch: its reason goes into
+        :attr:`BatchResult.refused` and its metrics are ``{}``.
     :return: the :class:`BatchResult`, in the order of ``scenarios``.
-    :raises ValueError: a failure scenario, a law that is not batched, an arm that does not have
-        3 links, or a run :func:`..scenarios.run_scenario` refuses: gains the law refuses, a
-        plant too stiff for dt, a start the arm cannot reach (their own reasons).
+    :raises ValueError: (without ``keep_refused``) a failure scenario, a law that is not batched,
+        an arm that does not have 3 links, or a run :func:`..scenarios.run_scenario` refuses:
+        gains the law refuses, a plant too stiff for dt, a start the arm cannot reach (their own
+        reasons).
     """
-    for scenario in scenarios:
-        _check(scenario)
+    count = len(scenarios)
+    rows: list[Any] = [None] * count
+    refused = [''] * count
+    for i, scenario in enumerate(scenarios):
+        try:
+            rows[i] = _row(scenario)
+        except ValueError as exc:
+            if not keep_refused:
+                raise
+            refused[i] = str(exc)
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i, scenario in enumerate(scenarios):
-        groups.setdefault(_group_key(scenario), []).append(i)
+        if rows[i] is not None:
+            groups.setdefault(_group_key(scenario), []).append(i)
     metrics: list[dict[str, Any]] = [{} for _ in scenarios]
-    diverged = [False] * len(scenarios)
-    states: list[Any] = [None] * len(scenarios)
-    commands: list[Any] = [None] * len(scenarios)
+    diverged = [False] * count
+    states: list[Any] = [None] * count
+    commands: list[Any] = [None] * count
     for indices in groups.values():
         group = [scenarios[i] for i in indices]
         run = _run_arm if group[0].model == 'arm' else _run_joint
-        for i, (m, bad, x, u) in zip(indices, run(group, trace), strict=True):
+        results = run(group, [rows[i] for i in indices], trace)
+        for i, (m, bad, x, u) in zip(indices, results, strict=True):
             metrics[i], diverged[i], states[i], commands[i] = m, bad, x, u
     return BatchResult(metrics, diverged, states if trace else None,
-                       commands if trace else None)
+                       commands if trace else None, refused)
 
 
 def _arm_constants(arm: Arm3) -> list[float]:
@@ -177,7 +201,9 @@ def _arm_row(scenario: Scenario) -> tuple[list[float], list[int]]:
     return fp, ip
 
 
+@lru_cache(maxsize=8)
 def _circle(params: CircleParams, dt: float, steps: int) -> Array:
+    """Return the circle at t_k = k dt, (steps, 6); cached (the kernels only read it)."""
     ref = np.empty((steps, 6))
     for k in range(steps):
         (px, py), (vx, vy), (ax, ay) = circle_reference(params, k * dt)
@@ -189,10 +215,10 @@ def _number(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _run_arm(group: list[Scenario], trace: bool) -> list[tuple[dict[str, Any], bool, Any, Any]]:
+def _run_arm(group: list[Scenario], rows: list[tuple[list[float], list[int]]],
+             trace: bool) -> list[tuple[dict[str, Any], bool, Any, Any]]:
     first = group[0]
     dt, steps = first.dt, steps_of(first)
-    rows = [_arm_row(s) for s in group]
     fp = np.array([row[0] for row in rows], dtype=np.float64)
     ip = np.array([row[1] for row in rows], dtype=np.int64)
     draws = np.stack([disturbance_draws(s, 3) for s in group])
@@ -230,6 +256,8 @@ def _arm_metrics(a: Array, r: int, passive: int, law: int, dt: float,
 
 
 def _joint_row(scenario: Scenario) -> tuple[list[float], list[int]]:
+    if not isinstance(scenario.reference, SineParams):
+        raise ValueError(f'scenario {scenario.name!r}: the joint takes a sine command')
     build_plant(scenario)  # the resolution check of the joint at dt
     law = build_law(scenario)
     g = law.gains
@@ -255,13 +283,11 @@ def _joint_row(scenario: Scenario) -> tuple[list[float], list[int]]:
     return fp, ip
 
 
-def _run_joint(group: list[Scenario], trace: bool) -> list[tuple[dict[str, Any], bool, Any, Any]]:
+def _run_joint(group: list[Scenario], rows: list[tuple[list[float], list[int]]],
+               trace: bool) -> list[tuple[dict[str, Any], bool, Any, Any]]:
     first = group[0]
     dt, steps = first.dt, steps_of(first)
     reference = first.reference
-    if not isinstance(reference, SineParams):
-        raise ValueError(f'scenario {first.name!r}: the joint takes a sine command')
-    rows = [_joint_row(s) for s in group]
     fp = np.array([row[0] for row in rows], dtype=np.float64)
     ip = np.array([row[1] for row in rows], dtype=np.int64)
     draws = np.stack([disturbance_draws(s, 1)[:, 0] for s in group])

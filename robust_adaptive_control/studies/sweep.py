@@ -34,8 +34,6 @@ import uuid
 
 import numpy as np
 from robust_adaptive_control.batch.batch_runs import run_batch
-from robust_adaptive_control.scenarios import build_law
-from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.studies import results as res
 from robust_adaptive_control.studies.study import parse_study
 from robust_adaptive_control.studies.study import Study
@@ -71,30 +69,35 @@ def run_chunk(source: Mapping[str, Any], start: int, values: Mapping[str, np.nda
     study = parse_study(source)
     count = len(next(iter(values.values()))) if values else 0
     extra = dict(fixed or {})
-    scenarios, reasons = [], []
+    scenarios: list[Any] = []
+    reasons = [''] * count
     for i in range(count):
         try:
-            scenario = study.scenario_for({**extra, **{k: float(v[i]) for k, v in values.items()}})
-            build_plant(scenario)  # the start is reachable, the plant resolved at dt
-            build_law(scenario)
-        except ValueError as exc:
+            scenarios.append(study.scenario_for(
+                {**extra, **{k: float(v[i]) for k, v in values.items()}}))
+        except ValueError as exc:  # a value the gains or the plant data refuse
             scenarios.append(None)
-            reasons.append(str(exc))
-            continue
-        scenarios.append(scenario)
-        reasons.append('')
-    batch = run_batch([s for s in scenarios if s is not None])
-    results = iter(zip(batch.metrics, batch.diverged, strict=True))
+            reasons[i] = str(exc)
+    ran = [i for i, s in enumerate(scenarios) if s is not None]
+    # run_batch builds every run as run_scenario does (plant: a reachable start, resolved at
+    # dt; law: stable gains) and keeps the reason of one it refuses
+    batch = run_batch([scenarios[i] for i in ran], keep_refused=True)
+    results: dict[int, tuple[dict[str, Any], bool]] = {}
+    for j, i in enumerate(ran):
+        if batch.refused[j]:
+            reasons[i] = batch.refused[j]
+        else:
+            results[i] = (batch.metrics[j], batch.diverged[j])
     names = res.scalar_metric_names(study.base.model)
     rows = []
-    for i, scenario in enumerate(scenarios):
+    for i in range(count):
         row: dict[str, Any] = {res.RUN: start + i, REFUSED: reasons[i]}
         row.update({k: float(v[i]) for k, v in values.items()})
-        if scenario is None:
+        if i not in results:
             row[res.DIVERGED] = False
             row.update(dict.fromkeys(names, float('nan')))
         else:
-            metrics, bad = next(results)
+            metrics, bad = results[i]
             row[res.DIVERGED] = bool(bad)
             row.update(res.flatten(metrics))
         rows.append(row)

@@ -10,7 +10,10 @@ can read a default or a range without importing rclpy.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+import yaml
 
 
 @dataclass(frozen=True)
@@ -55,3 +58,21 @@ def deprecated_alias(row: ParamSpec) -> ParamSpec:
                      f'parameter; this name goes in the next release). {row.description}',
                      read_only=row.read_only, range=row.range, constraints=row.constraints,
                      dynamic_typing=row.dynamic_typing)
+
+
+def read_yaml(path: str | Path, what: str) -> Any:
+    """
+    Read a YAML file (a parameter file, a study), with one clear error.
+
+    :param path: the file.
+    :param what: what it is, for the message (``the study file``).
+    :raises ValueError: ``cannot read <what> <path>: <reason>`` or ``<what> <path> is not valid
+        YAML: <parser message>``.
+    """
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise ValueError(f'cannot read {what} {path}: {exc.strerror}') from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f'{what} {path} is not valid YAML: {exc}') from None

@@ -80,17 +80,23 @@ def _bias(p, o, q2, q3, w1, w2, w3):
 
 
 @njit(cache=True, inline='always')
-def _accel(p, o, q2, q3, w1, w2, w3, t1, t2, t3):
-    m11, m12, m13, m22, m23, m33 = _mass(p, o, q2, q3)
-    h1, h2, h3 = _bias(p, o, q2, q3, w1, w2, w3)
-    r1, r2, r3 = t1 - h1, t2 - h2, t3 - h3
+def _cofactors(m11, m12, m13, m22, m23, m33):
+    """Cofactors of the symmetric M and 1/det(M) (Arm3.inverse, Arm3.accel)."""
     c11 = m22 * m33 - m23 * m23
     c12 = m13 * m23 - m12 * m33
     c13 = m12 * m23 - m13 * m22
     c22 = m11 * m33 - m13 * m13
     c23 = m12 * m13 - m11 * m23
     c33 = m11 * m22 - m12 * m12
-    inv_det = 1.0 / (m11 * c11 + m12 * c12 + m13 * c13)
+    return c11, c12, c13, c22, c23, c33, 1.0 / (m11 * c11 + m12 * c12 + m13 * c13)
+
+
+@njit(cache=True, inline='always')
+def _accel(p, o, q2, q3, w1, w2, w3, t1, t2, t3):
+    m11, m12, m13, m22, m23, m33 = _mass(p, o, q2, q3)
+    h1, h2, h3 = _bias(p, o, q2, q3, w1, w2, w3)
+    r1, r2, r3 = t1 - h1, t2 - h2, t3 - h3
+    c11, c12, c13, c22, c23, c33, inv_det = _cofactors(m11, m12, m13, m22, m23, m33)
     return ((c11 * r1 + c12 * r2 + c13 * r3) * inv_det,
             (c12 * r1 + c22 * r2 + c23 * r3) * inv_det,
             (c13 * r1 + c23 * r2 + c33 * r3) * inv_det)
@@ -137,13 +143,7 @@ def _task_terms(p, o, q1, q2, q3, w1, w2, w3, dm):
     a1, a2, a3 = l1 * a1 * a1, l2 * a2 * a2, l3 * a3 * a3
     jdqx, jdqy = -(a1 * c1 + a2 * c2 + a3 * c3), -(a1 * s1 + a2 * s2 + a3 * s3)
     m11, m12, m13, m22, m23, m33 = _mass(p, o, q2, q3)
-    c11 = m22 * m33 - m23 * m23
-    c12 = m13 * m23 - m12 * m33
-    c13 = m12 * m23 - m13 * m22
-    c22 = m11 * m33 - m13 * m13
-    c23 = m12 * m13 - m11 * m23
-    c33 = m11 * m22 - m12 * m12
-    inv_det = 1.0 / (m11 * c11 + m12 * c12 + m13 * c13)
+    c11, c12, c13, c22, c23, c33, inv_det = _cofactors(m11, m12, m13, m22, m23, m33)
     i11, i12, i13 = c11 * inv_det, c12 * inv_det, c13 * inv_det
     i22, i23, i33 = c22 * inv_det, c23 * inv_det, c33 * inv_det
     d11 = j11 * i11 + j12 * i12 + j13 * i13

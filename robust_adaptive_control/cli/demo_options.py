@@ -25,6 +25,7 @@ from robust_adaptive_control.launch_common import SETTLE_TIME
 from robust_adaptive_control.launch_common import VIEWER
 from robust_adaptive_control.launch_common import viewer_parameters
 from robust_adaptive_control.recording.names import stamped_path
+from robust_adaptive_control.settings import read_yaml
 from robust_adaptive_control.viewing.foxglove_scene import DEFAULT_PORT as DEFAULT_VIEW_PORT
 
 PROG = 'demo'
@@ -273,13 +274,7 @@ def check_params_file(path: Path) -> Path:
 
     :raises ValueError: unreadable, not YAML, or not that shape, with the reason.
     """
-    import yaml
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except OSError as exc:
-        raise ValueError(f'cannot read {path}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path} is not valid YAML: {exc}') from None
+    data = read_yaml(path, 'the parameter file')
     if not isinstance(data, dict) or not data or not all(
             isinstance(v, dict) and isinstance(v.get('ros__parameters'), dict)
             for v in data.values()):

@@ -37,8 +37,8 @@ from robust_adaptive_control.scenarios import build_law
 from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.scenarios import get_scenario
 from robust_adaptive_control.scenarios import Scenario
+from robust_adaptive_control.settings import read_yaml
 from robust_adaptive_control.studies.results import scalar_metric_names
-import yaml
 
 SAMPLINGS = ('monte_carlo', 'grid')
 STATISTICS = ('max', 'p50', 'p90', 'p95', 'p99', 'mean')
@@ -222,6 +222,15 @@ def _number(study: str, where: str, value: Any) -> float:
     return float(value)
 
 
+def _integer(study: str, where: str, value: Any, low: int, high: int | None = None) -> int:
+    """Return ``value`` checked to be an integer in ``low .. high`` (no bound: None)."""
+    if (isinstance(value, bool) or not isinstance(value, int) or value < low
+            or (high is not None and value > high)):
+        bound = f'in {low} .. {high}' if high is not None else f'>= {low}'
+        raise ValueError(f'study {study!r}: {where} must be an integer {bound} (got {value!r})')
+    return value
+
+
 def _parameter(study: str, name: str, spec: Any, model: str, sampling: str,
                allowed: tuple[str, ...]) -> Parameter:
     if name not in allowed:
@@ -332,19 +341,11 @@ def parse_study(data: Any, default_name: str = 'study') -> Study:
             raise ValueError(f'study {name!r}: a grid has as many runs as points; drop "runs"')
         runs = math.prod(p.count() for p in parameters)
     else:
-        runs = data.get('runs')
-        if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
-            raise ValueError(f'study {name!r}: "runs" must be an integer in 1 .. {MAX_RUNS} '
-                             f'(got {runs!r})')
+        runs = _integer(name, '"runs"', data.get('runs'), 1, MAX_RUNS)
     if runs > MAX_RUNS:
         raise ValueError(f'study {name!r}: {runs} runs is more than {MAX_RUNS}')
-    seed = data.get('seed', 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f'study {name!r}: "seed" must be a non-negative integer (got {seed!r})')
-    chunk = data.get('chunk_size', 100)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f'study {name!r}: "chunk_size" must be a positive integer '
-                         f'(got {chunk!r})')
+    seed = _integer(name, '"seed"', data.get('seed', 0), 0)
+    chunk = _integer(name, '"chunk_size"', data.get('chunk_size', 100), 1)
     fixed_section = data.get('fixed', {}) or {}
     if not isinstance(fixed_section, Mapping):
         raise ValueError(f'study {name!r}: "fixed" must map parameter names to values')
@@ -469,10 +470,7 @@ def _tune(name: str, section: Any, base: Scenario) -> TuneSpec | None:
     gains = gain_parameters(base)
     parameters = _parameters(name, section.get('parameters'), 'tune.parameters', base.model,
                              'monte_carlo', tuple(g for g in gains if g != 'torque_limit'))
-    trials = section.get('trials', 30)
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise ValueError(f'study {name!r}: tune.trials must be a positive integer '
-                         f'(got {trials!r})')
+    trials = _integer(name, 'tune.trials', section.get('trials', 30), 1)
     statistic = str(section.get('statistic', 'max'))
     if statistic not in STATISTICS:
         raise ValueError(f'study {name!r}: tune.statistic must be one of '
@@ -480,9 +478,7 @@ def _tune(name: str, section: Any, base: Scenario) -> TuneSpec | None:
     limit = _number(name, 'tune.torque_limit', section.get('torque_limit', 50.0))
     if limit <= 0.0:
         raise ValueError(f'study {name!r}: tune.torque_limit must be positive (got {limit})')
-    seed = section.get('seed', 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f'study {name!r}: tune.seed must be a non-negative integer')
+    seed = _integer(name, 'tune.seed', section.get('seed', 0), 0)
     return TuneSpec(parameters, trials, statistic, limit, seed)
 
 
@@ -493,13 +489,7 @@ def load_study(path: str | Path) -> Study:
     :raises ValueError: the file cannot be read, is not YAML, or does not check out.
     """
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except OSError as exc:
-        raise ValueError(f'cannot read the study file {path}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'the study file {path} is not valid YAML: {exc}') from None
-    return parse_study(data, default_name=path.stem)
+    return parse_study(read_yaml(path, 'the study file'), default_name=path.stem)
 
 
 def apply(base: Scenario, values: Mapping[str, float]) -> Scenario:

@@ -42,6 +42,13 @@ def draw_figures(study: Any, table: res.Table, folder: Path) -> list[Path]:
     return paths
 
 
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _scatter(study: Any, table: res.Table, values: np.ndarray, keep: np.ndarray,
              finite: np.ndarray, top: float, path: Path) -> Path:
     names = study.names
@@ -66,10 +73,7 @@ def _scatter(study: Any, table: res.Table, values: np.ndarray, keep: np.ndarray,
     for ax in list(axes.flat)[len(names):]:
         ax.set_visible(False)
     fig.suptitle(f'{study.name}: {study.objective} per run ({len(values)} runs)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _histogram(study: Any, values: np.ndarray, finite: np.ndarray, path: Path) -> Path:
@@ -81,10 +85,7 @@ def _histogram(study: Any, values: np.ndarray, finite: np.ndarray, path: Path) -
     ax.set_title(f'{study.name}: {finite.sum()} runs' + (f', {diverged} diverged (not shown)'
                                                           if diverged else ''), fontsize=10)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _edges(study: Any, name: str, x: np.ndarray) -> np.ndarray:
@@ -119,7 +120,4 @@ def _heatmap(study: Any, table: res.Table, values: np.ndarray, keep: np.ndarray,
     ax.set_xlabel(a)
     ax.set_ylabel(b)
     ax.set_title(f'{study.name}: worst {study.objective} by {a} and {b}', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

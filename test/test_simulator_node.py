@@ -280,6 +280,42 @@ def test_realtime_publishes_every_step_at_its_stamp(make_node, executor, spin, b
     assert probe.tips[0].header.frame_id == 'base_link'
 
 
+@pytest.mark.ros
+def test_realtime_stop_time_ends_the_run_and_re_sends_the_final_clock(make_node, executor,
+                                                                      spin):
+    # A run of 30 steps. After its end the simulator publishes no state, says 'ended' in its
+    # status, and sends the final /clock again (a best-effort /clock reader may have lost it).
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'realtime', 'stop_time': 0.03})
+
+    def final_clocks():
+        return [m for m in probe.clocks if conversions.time_to_ns(m.clock) == 30 * MS]
+
+    # Three final /clock messages come 2 * END_CLOCK_PERIOD after the end; 30 s is the bound.
+    deadline = time.monotonic() + 30.0
+    sim.run(executor, until=lambda: len(final_clocks()) >= 3 or time.monotonic() > deadline)
+    assert len(final_clocks()) >= 3, f'{len(final_clocks())} /clock messages at the end time'
+    assert sim.ended and sim.step == 30
+    stamps = [stamp for stamp, *_ in probe.states]
+    assert stamps[-1] == 30 * MS and all(s <= 30 * MS for s in stamps)
+    assert [conversions.time_to_ns(m.clock) for m in probe.clocks] == sorted(
+        conversions.time_to_ns(m.clock) for m in probe.clocks)  # never back, never past the end
+    sim.publish_status()
+    spin(executor, lambda: probe.status and probe.status['ended'] == 'true', 10.0,
+         "status 'ended'")
+    assert probe.status['step'] == '30'
+    # Each re-sent /clock is counted with the others.
+    spin(executor, lambda: len(probe.clocks) >= sim.published['/clock'], 10.0, 'every /clock')
+    assert sim.published['/clock'] == len(probe.clocks)
+
+
+@pytest.mark.ros
+def test_status_says_not_ended_while_the_run_goes_on(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'})
+    sim.publish_status()
+    spin(executor, lambda: probe.status is not None, 10.0, 'a status')
+    assert probe.status['ended'] == 'false' and not sim.ended
+
+
 def _fifo_permitted():
     before = os.sched_getscheduler(0), os.sched_getparam(0)
     try:

@@ -26,10 +26,13 @@ from typing import Any
 from robust_adaptive_control.cli.demo_options import StallPlan
 from robust_adaptive_control.domain import domain_environment
 from robust_adaptive_control.launch_common import config_file
+from robust_adaptive_control.nodes.params import STACKS_SIGNAL
 import yaml
 
 SIGINT_WAIT = 5.0  # s a node gets to stop after SIGINT, before SIGTERM
-SIGTERM_WAIT = 3.0  # s after SIGTERM, before SIGKILL
+SIGTERM_WAIT = 3.0  # s after SIGTERM, before the stacks signal
+STACKS_WAIT = 1.0  # s for a node to write its threads' stacks into its log, before SIGKILL
+STACKS_TAIL_LINES = 60  # lines of the log (the stacks) in the note on a node that needed SIGKILL
 LOG_TAIL_LINES = 12
 SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
 
@@ -189,20 +192,28 @@ class NodeProcess:
         """
         Wait for the end after :meth:`interrupt`; SIGTERM, then SIGKILL, after timeouts.
 
+        Before SIGKILL the node is sent ``STACKS_SIGNAL``: a node stuck where no signal handler
+        runs (inside the middleware) writes where its threads are into its log.
+
         :param wait: seconds to wait after SIGINT.
         :return: None after a clean stop (exit status 0), else what happened.
         """
-        escalation = ((None, wait), (signal.SIGTERM, SIGTERM_WAIT), (signal.SIGKILL, None))
+        escalation = ((None, wait), (signal.SIGTERM, SIGTERM_WAIT),
+                      (STACKS_SIGNAL, STACKS_WAIT), (signal.SIGKILL, None))
+        stacks = ''
         for sig, timeout in escalation:
             if sig is not None:
                 self.popen.send_signal(sig)
+            if sig == STACKS_SIGNAL:
+                stacks = f' (the stacks of its threads then, from the end of {self.log})'
             try:
                 code = self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
                 continue
             if sig is not None:
-                return (f'{self.name} did not stop within {wait:g} s of SIGINT: sent '
-                        f'{sig.name}, {describe_exit(code)}')
+                note = (f'{self.name} did not stop within {wait:g} s of SIGINT: sent '
+                        f'{sig.name}, {describe_exit(code)}{stacks}')
+                return note + (f':\n{log_tail(self.log, STACKS_TAIL_LINES)}' if stacks else '')
             return None if code == 0 else f'{self.name} stopped with {describe_exit(code)}'
         raise AssertionError('unreachable: SIGKILL ends every process')
 

@@ -58,6 +58,9 @@ from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
 RECORDER_WAIT = 30.0  # s the recorder gets to finish the bag after SIGINT
 START_TIMEOUT = 120.0  # s (wall) for a node to come up, or the simulator to start
 STALL_TIMEOUT = 30.0  # s (wall) without simulation progress before the run is given up
+# s (wall) the trajectory node gets to exit once the simulator says it ended (status 'ended'):
+# its exit_when_done follows the last /clock within a few ms
+END_GRACE = 10.0
 POLL_PERIOD = 0.1  # s between two looks at the processes and the progress
 # s between the simulator's end and the controller's stop, so that the last state gets its
 # answer: realtime well below the controller's 0.5 s state timeout (it would then send zeros);
@@ -316,11 +319,15 @@ class ProcessRun:
         """
         Follow the run until the trajectory node exits, a node dies, or a stop.
 
+        In realtime the simulator ends the run at ``stop_time`` (its status says ``ended``); a
+        trajectory node that has not exited :data:`END_GRACE` s later is not waited for.
+
         A stall run's stopped controller is neither dead (``poll`` does not report a stopped
         child) nor a stalled run: the realtime simulator keeps stepping without it (under its
         timeout brake), so its steps still advance.
         """
         last_step, last_change = None, time.monotonic()
+        ended_at = None  # wall time the simulator said it reached stop_time
         stall = self.stall
         while self._healthy():
             wait = None if stall is None else stall.wait_time()
@@ -332,6 +339,11 @@ class ProcessRun:
                     note += ', controller stopped (SIGSTOP)'
             status = self.monitor.status
             self.progress.update(float(status.get('sim_time', 0.0)), note)
+            if status.get('ended') == 'true':
+                ended_at = time.monotonic() if ended_at is None else ended_at
+                if time.monotonic() - ended_at > END_GRACE:
+                    self._end_without_trajectory()
+                    return
             step = status.get('step')
             if step != last_step:
                 last_step, last_change = step, time.monotonic()
@@ -340,6 +352,19 @@ class ProcessRun:
                     f'no simulation progress for {STALL_TIMEOUT:g} s at step {step} (simulator '
                     f'status: command {status.get("command")}); logs in {self.options.logs}')
                 return
+
+    def _end_without_trajectory(self) -> None:
+        """
+        End the run: the simulator reached the end, the trajectory node did not exit.
+
+        The run is complete (the simulator steps no more); the trajectory node is stopped with
+        the others, and what it was doing is in its log (see :meth:`NodeProcess.finish`).
+        """
+        self.result.ended = True
+        self.result.notes.append(
+            f'the trajectory node had not exited {END_GRACE:g} s after the simulator reached the '
+            f'end of the run (exit_when_done); the run ended without it. The end of '
+            f'{self.procs["trajectory"].log}:\n{log_tail(self.procs["trajectory"].log)}')
 
     def _grace(self) -> None:
         """After a Ctrl-C: the nodes got the terminal's SIGINT too; let them stop on it."""

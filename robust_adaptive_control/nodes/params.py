@@ -29,6 +29,7 @@ import array
 from collections.abc import Callable
 from collections.abc import Mapping
 from collections.abc import Sequence
+import faulthandler
 import signal
 import threading
 from typing import Any
@@ -50,6 +51,11 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from robust_adaptive_control.settings import deprecated_alias
 from robust_adaptive_control.settings import ParamSpec
+
+# A node process dumps the stacks of all its threads into its standard error (its log under the
+# demo or ros2 launch) on this signal, and goes on running: `kill -USR1 <pid>` shows where a node
+# that does not stop is stuck. The demo sends it before it SIGKILLs a node.
+STACKS_SIGNAL = signal.SIGUSR1
 
 ConfigT = TypeVar('ConfigT')
 NodeT = TypeVar('NodeT', bound=Node)
@@ -315,6 +321,8 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
             args, lambda reason: get_logger('main').fatal(f'could not start: {reason}')):
         return 2
     previous = {sig: signal.signal(sig, _request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if not restore_signals:  # a process of its own: see STACKS_SIGNAL
+        faulthandler.register(STACKS_SIGNAL, all_threads=True)
     node = None
     code = 0
     try:

@@ -174,7 +174,8 @@ def parameter_table() -> list[ParamSpec]:
         ParamSpec('stop_time', 0.0,
                   'simulation time at which the run ends (s): the state of step '
                   'round(stop_time * rate) is the last one, the simulator then only serves '
-                  'its services and status until it is stopped; 0 runs until stopped',
+                  'its services and status (ended: true) and re-sends the final /clock every '
+                  '0.1 s until it is stopped; 0 runs until stopped',
                   read_only=True, range=(0.0, 1e6)),
         ParamSpec('publish_end_effector', True,
                   'publish the tip position on end_effector (arm only)', read_only=True),

@@ -60,6 +60,7 @@ START_CHECK_PERIOD = 0.02  # s of wall time between two checks of wait_for_subsc
 WAIT_REPORT_PERIOD = 5.0  # s of wall time between two 'still waiting' lines
 STALL_WARNING = 5.0  # s of lockstep waiting before the status turns WARN and a warning is logged
 THROTTLE = 1.0  # s between repeats of the same error or warning
+END_CLOCK_PERIOD = 0.1  # s of wall time between re-sent final /clock messages after stop_time
 
 STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'passive_joints',
                'failed_joints', 'failure_times', 'scheduled_failure', 'command',
@@ -68,7 +69,7 @@ STATUS_KEYS = ('model', 'mode', 'rate', 'step', 'sim_time', 'active_joints', 'pa
                'period_error_max_us', 'scheduler', 'loop_steps', 'loop_on_time', 'loop_late',
                'loop_missed', 'loop_latency_p50_us', 'loop_latency_p99_us',
                'loop_latency_max_us', 'brake_steps', 'commands_ignored', 'commands_clamped',
-               'fault')
+               'fault', 'ended')
 
 
 class SimulatorNode(Node):
@@ -469,12 +470,30 @@ class SimulatorNode(Node):
                 self.get_logger().info(
                     f'stop_time reached: the run ended at t = {self._plant.t:.3f} s (step '
                     f'{self._plant.k}); serving status and services until stopped')
-                while params.running(self) and not done():
-                    executor.spin_once(timeout_sec=0.1)
+                self.publish_status()
+                self._serve_after_end(executor, done)
         finally:
             # After a SIGINT the context is gone and the node's logger could not publish to
             # /rosout any more: log under a name that is not a node's.
             get_logger(f'{self.get_name()}.summary').info(f'final counts: {self.summary()}')
+
+    def _serve_after_end(self, executor: Executor, done: Callable[[], bool]) -> None:
+        """
+        After ``stop_time``: serve services and status, and re-publish the final ``/clock``.
+
+        ``/clock`` readers (rclpy's time source) are best effort: the last sample of the run
+        can be lost, and a node on simulation time waiting for the end (the trajectory node's
+        ``exit_when_done``) would wait for ever. Re-sent every :data:`END_CLOCK_PERIOD` s, the
+        final time reaches it; the same time again is no jump.
+        """
+        stamp = round(self._plant.k * self._ns_per_step)
+        sent = time.monotonic()
+        while params.running(self) and not done():
+            executor.spin_once(timeout_sec=END_CLOCK_PERIOD)
+            now = time.monotonic()
+            if self._clock_pub is not None and now - sent >= END_CLOCK_PERIOD:
+                self._publish_clock(stamp)
+                sent = now
 
     def summary(self) -> str:
         """
@@ -675,6 +694,7 @@ class SimulatorNode(Node):
             'period_error_max_us': f'{self.period_errors.max * 1e6:.0f}',
             'scheduler': self._scheduler, 'commands_ignored': str(self.ignored),
             'commands_clamped': str(self._guard.clamped), 'fault': self._guard.fault or '',
+            'ended': str(self.ended).lower(),
             **{key: str(value) for key, value in self.loop.figures().items()},
         }
         self._listened = self._state_pub.get_subscription_count() > 0

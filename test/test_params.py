@@ -309,3 +309,50 @@ def test_an_accepted_set_builds_the_configuration_once(make_node):
     assert len(built) == 2  # validated once, and that configuration is the one applied
     (result,) = node.set_parameters([Parameter('high', value=0.5)])  # refused: built, not kept
     assert not result.successful and len(built) == 3 and node.params.config.high == 3.0
+
+
+# A subscriber in a process of its own, acknowledging (reliable) until it is SIGSTOPped.
+LISTENER = """
+import os, rclpy, sys
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int32
+rclpy.init()
+node = Node('listener')
+node.create_subscription(Int32, 'delivered', lambda msg: None,
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+print('listening', flush=True)
+rclpy.spin(node)
+"""
+
+
+@pytest.mark.ros
+def test_deliver_published_waits_for_a_lagging_subscriber(make_node, executor, spin):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from rclpy.qos import QoSProfile
+    from rclpy.qos import ReliabilityPolicy
+    from std_msgs.msg import Int32
+
+    node = make_node(Node, 'talker')
+    pub = node.create_publisher(Int32, 'delivered',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    listener = subprocess.Popen([sys.executable, '-c', LISTENER], stdout=subprocess.PIPE,
+                                text=True, env=dict(os.environ))
+    try:
+        assert listener.stdout.readline().strip() == 'listening'
+        spin(executor, lambda: pub.get_subscription_count() == 1, 30.0, 'the listener')
+        assert params.deliver_published(node, 10.0)  # nothing published: nothing to wait for
+        os.kill(listener.pid, signal.SIGSTOP)  # a subscriber that lags: no acknowledgement
+        for i in range(20):
+            pub.publish(Int32(data=i))
+        assert not params.deliver_published(node, 0.3)
+        os.kill(listener.pid, signal.SIGCONT)
+        assert params.deliver_published(node, 30.0)
+    finally:
+        os.kill(listener.pid, signal.SIGCONT)
+        listener.terminate()
+        listener.wait(30)

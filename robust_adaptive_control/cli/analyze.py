@@ -27,8 +27,6 @@ from robust_adaptive_control.analysis.bag_log import BagLog
 from robust_adaptive_control.analysis.bag_log import MODELS
 from robust_adaptive_control.analysis.bag_log import read_bag_log
 from robust_adaptive_control.analysis.bag_metrics import bag_metrics
-from robust_adaptive_control.analysis.plots import plot_bag
-from robust_adaptive_control.analysis.plots import plot_comparison
 from robust_adaptive_control.dynamics.planar_arm import default_arm
 from robust_adaptive_control.dynamics.planar_arm import NOMINAL_PATTERNS
 from robust_adaptive_control.dynamics.planar_arm import passive_mask
@@ -283,6 +281,11 @@ def _error_line(bag: str, err: Exception) -> str:
 
 
 def _plots(logs: Sequence[BagLog], labels: Sequence[str], folder: Path) -> list[Path]:
+    # Imported here: matplotlib takes 0.6 s to import, which a run without figures (and the
+    # demo's start) should not pay.
+    from robust_adaptive_control.analysis.plots import plot_bag
+    from robust_adaptive_control.analysis.plots import plot_comparison
+
     written = [path for log, label in zip(logs, labels, strict=True)
                for path in plot_bag(log, folder, label)]
     if len(logs) > 1:

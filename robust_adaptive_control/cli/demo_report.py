@@ -21,7 +21,6 @@ from robust_adaptive_control.analysis.bands import evaluate_bands
 from robust_adaptive_control.analysis.bands import format_value
 from robust_adaptive_control.analysis.bands import supplementary_metrics
 from robust_adaptive_control.analysis.bands import text_table
-from robust_adaptive_control.analysis.plots import plot_bag
 from robust_adaptive_control.analysis.stall import KEYS as STALL_KEYS
 from robust_adaptive_control.analysis.stall import MIN_STALL_STEPS
 from robust_adaptive_control.analysis.stall import stall_metrics
@@ -327,6 +326,9 @@ def write_figures(options: DemoOptions, log: Any) -> list[Path]:
     """Draw the figures into ``figures/``, titled after the run (the bag folder is 'bag')."""
     if not options.figures:
         return []
+    # Imported here: matplotlib takes 0.6 s to import, paid only by a run that draws.
+    from robust_adaptive_control.analysis.plots import plot_bag
+
     titled = replace(log, name=f'{options.scenario.name}, {options.mode}')
     return plot_bag(titled, options.output / 'figures', options.scenario.name)
 

@@ -63,12 +63,13 @@ STALL_TIMEOUT = 30.0  # s (wall) without simulation progress before the run is g
 END_GRACE = 10.0
 POLL_PERIOD = 0.1  # s between two looks at the processes and the progress
 # s between the simulator's end and the controller's stop, so that the last state gets its
-# answer: realtime well below the controller's 0.5 s state timeout (it would then send zeros);
-# lockstep longer, for a loaded machine: with 0.5 s, two test suites running at once lost the
-# last dozen answers of a lockstep run (the recorder, starved, had not received them yet when
-# the controller stopped). The recorder, stopped last, then takes whatever DDS still holds for
-# it (recorder_node.drain).
-DRAIN_TIME = {'realtime': 0.2, 'lockstep': 3.0}
+# answer: well below the controller's 0.5 s state timeout (in realtime it would then send
+# zeros). A recorder that lags loses nothing by it: every node, when it stops, first waits
+# until its reliable subscribers have acknowledged what it published (params.deliver_published;
+# before, with a 0.5 s drain and no such wait, two test suites running at once lost the last
+# dozen answers of a lockstep run, and the drain was 3 s). The recorder, stopped last, then
+# takes whatever DDS still holds for it (recorder_node.drain).
+DRAIN_TIME = {'realtime': 0.2, 'lockstep': 0.2}
 PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a terminal
 # s the nodes get to stop on a terminal's Ctrl-C (sent to the whole process group) before the
 # demo signals them itself: a second SIGINT while a node shuts down would end it abruptly.
@@ -258,11 +259,11 @@ class ProcessRun:
                 return False
             print(f'{PROG}: live view on {self._view_url()} (Foxglove: Open connection, '
                   'Foxglove WebSocket; docs/viewing.md)', file=sys.stderr)
-        self._launch('recorder')
-        if not self._wait_until(lambda: monitor.has_node('recorder'), 'the recorder'):
-            return False
-        self._launch('trajectory')
-        self._launch('controller')
+        # The three together (their start-up is mostly imports and discovery, which overlap):
+        # nothing of the run is published before the simulator starts, and the simulator
+        # starts only once all three are in the graph and the recorder listens.
+        for name in ('recorder', 'trajectory', 'controller'):
+            self._launch(name)
         listened = ('reference', 'effort_commands', 'controller/state')
 
         def ready() -> bool:
@@ -270,7 +271,7 @@ class ProcessRun:
                     and monitor.has_publisher('effort_commands', 'controller')
                     and all(monitor.has_subscriber(t, 'recorder') for t in listened))
 
-        if not self._wait_until(ready, 'the trajectory and controller nodes'):
+        if not self._wait_until(ready, 'the recorder, trajectory and controller nodes'):
             return False
         self._launch('simulator')
         self._lower_monitor()

@@ -32,6 +32,7 @@ from collections.abc import Sequence
 import faulthandler
 import signal
 import threading
+import time
 from typing import Any
 from typing import Generic
 from typing import TypeVar
@@ -41,6 +42,7 @@ from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor
 from rclpy.executors import ExternalShutdownException
@@ -56,6 +58,9 @@ from robust_adaptive_control.settings import ParamSpec
 # demo or ros2 launch) on this signal, and goes on running: `kill -USR1 <pid>` shows where a node
 # that does not stop is stuck. The demo sends it before it SIGKILLs a node.
 STACKS_SIGNAL = signal.SIGUSR1
+# s, at most, a node waits at its stop for its reliable subscribers to acknowledge what it
+# published (deliver_published): well below the demo's 5 s between SIGINT and SIGTERM
+DELIVERY_WAIT = 2.0
 
 ConfigT = TypeVar('ConfigT')
 NodeT = TypeVar('NodeT', bound=Node)
@@ -241,6 +246,29 @@ def _request_stop(signum: int, frame: Any) -> None:
     _STOP.set()
 
 
+def deliver_published(node: Node, timeout: float = DELIVERY_WAIT) -> bool:
+    """
+    Wait until every reliable subscriber has acknowledged what ``node`` published.
+
+    A node that is destroyed takes the samples its publishers still hold with it: a subscriber
+    that lags (a recorder starved of CPU) would lose the last messages of a run. Called by
+    :func:`main` before it destroys the node; best-effort publishers return at once.
+
+    :param timeout: longest wait in all (s): a subscriber that died without leaving the graph
+        never acknowledges.
+    :return: True when every publisher's data was acknowledged in time.
+    """
+    deadline = time.monotonic() + timeout
+    for publisher in list(node.publishers):
+        left = deadline - time.monotonic()
+        try:
+            if left <= 0.0 or not publisher.wait_for_all_acked(Duration(seconds=left)):
+                return False
+        except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to deliver
+            continue
+    return True
+
+
 def one_line(err: BaseException) -> str:
     """Return the message of ``err`` on one line (rcl errors carry a multi-line backtrace)."""
     lines = [line.strip() for line in str(err).splitlines() if line.strip()]
@@ -339,6 +367,10 @@ def main(node_factory: Callable[[], NodeT], args: list[str] | None = None, *,
         pass
     finally:
         if node is not None:
+            if node.context.ok() and not deliver_published(node):
+                get_logger(f'{node.get_name()}.shutdown').warning(
+                    f'a subscriber had not acknowledged every message within '
+                    f'{DELIVERY_WAIT:g} s of the stop; the node stops anyway')
             node.destroy_node()
         rclpy.try_shutdown()
         if restore_signals:

@@ -188,6 +188,7 @@ def cpu_load():
 processes.install()
 _SEGMENTS_AT_START = processes.segments()
 _LEAKED: list[str] = []
+_REMOVED: list[int] = []  # dead DDS shared-memory files removed after each test
 DEMO_FIXTURES = {'runs', 'stall_run'}  # module fixtures that run demos over DDS
 LEAK_GRACE = 5.0  # s a process the test stopped may take to exit before it counts as left
 
@@ -202,6 +203,7 @@ def no_process_left_behind():
     """
     root = os.getpid()
     before = set(processes.related(root))
+    segments = processes.segments()
     yield
     new = processes.related(root)
     left = processes.wait_gone(set(new) - before, LEAK_GRACE)
@@ -210,6 +212,10 @@ def no_process_left_behind():
         processes.kill(left)
         processes.wait_gone(left, LEAK_GRACE)
         _LEAKED.extend(names)
+    # What the test's SIGKILLed participants left in /dev/shm goes now, not at the end of the
+    # run: a later participant must not meet a dead one's shared-memory port.
+    _REMOVED.append(processes.remove_dead_segments(segments))
+    if left:
         pytest.fail(f'the test left {len(left)} process(es) running (now killed): '
                     + '; '.join(names), pytrace=False)
 
@@ -221,7 +227,8 @@ def pytest_sessionfinish(session, exitstatus):
         _LEAKED.extend(left.values())
         processes.kill(set(left))
         session.exitstatus = 1
-    session.config._rac_removed = processes.remove_dead_segments(_SEGMENTS_AT_START)
+    session.config._rac_removed = (sum(_REMOVED)
+                                   + processes.remove_dead_segments(_SEGMENTS_AT_START))
     shutil.rmtree(_CACHE, ignore_errors=True)
 
 

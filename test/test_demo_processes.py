@@ -16,7 +16,6 @@ import time
 
 import pytest
 from robust_adaptive_control.cli.demo_processes import NodeProcess
-from support import processes
 
 # A node process (params.main, as every node's entry point) whose spin never returns and never
 # looks at the stop flag (argument stuck), or one that spins until stopped (stops).
@@ -66,7 +65,6 @@ def test_a_node_that_stops_on_sigint_needs_no_note(tmp_path):
 
 @pytest.mark.ros
 def test_a_stuck_node_writes_its_stacks_before_sigkill(tmp_path):
-    before = processes.segments()
     node = _node(tmp_path, 'stuck')
     node.interrupt()
     note = node.finish(0.5)
@@ -77,7 +75,6 @@ def test_a_stuck_node_writes_its_stacks_before_sigkill(tmp_path):
     # faulthandler's dump: the main thread, in the spin function, in the sleep
     assert 'most recent call first' in log and 'in stuck' in log, log
     assert 'in stuck' in note
-    processes.remove_dead_segments(before)  # what the SIGKILLed participant left in /dev/shm
 
 
 def test_the_run_ends_when_the_simulator_ended_and_the_trajectory_node_does_not_exit(

@@ -189,6 +189,9 @@ processes.install()
 _SEGMENTS_AT_START = processes.segments()
 _LEAKED: list[str] = []
 _REMOVED: list[int] = []  # dead DDS shared-memory files removed after each test
+# s: a younger lock file may be another run's participant that has not locked it yet (the end of
+# the run removes the rest)
+SEGMENT_MIN_AGE = 2.0
 DEMO_FIXTURES = {'runs', 'stall_run'}  # module fixtures that run demos over DDS
 LEAK_GRACE = 5.0  # s a process the test stopped may take to exit before it counts as left
 
@@ -214,7 +217,7 @@ def no_process_left_behind():
         _LEAKED.extend(names)
     # What the test's SIGKILLed participants left in /dev/shm goes now, not at the end of the
     # run: a later participant must not meet a dead one's shared-memory port.
-    _REMOVED.append(processes.remove_dead_segments(segments))
+    _REMOVED.append(processes.remove_dead_segments(segments, min_age=SEGMENT_MIN_AGE))
     if left:
         pytest.fail(f'the test left {len(left)} process(es) running (now killed): '
                     + '; '.join(names), pytrace=False)
@@ -233,7 +236,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    """Say whether anything leaked: processes, and the DDS segments removed after the run."""
+    """Say whether anything leaked: processes, and the dead DDS segments removed (each test's)."""
     if _LEAKED:
         terminalreporter.write_line(f'LEAKED {len(_LEAKED)} process(es), killed: '
                                     + '; '.join(_LEAKED), red=True)

@@ -42,4 +42,3 @@ def test_profile_sets_quick_discovery_and_heartbeats_as_documented():
     assert [child.tag.split('}')[1] for child in writer] == ['times']
     assert [child.tag.split('}')[1] for child in writer.find('f:times', NS)] == [
         'heartbeatPeriod']
-

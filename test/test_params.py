@@ -329,6 +329,7 @@ rclpy.spin(node)
 @pytest.mark.ros
 def test_deliver_published_waits_for_a_lagging_subscriber(make_node, executor, spin):
     import os
+    import select
     import signal
     import subprocess
     import sys
@@ -343,7 +344,8 @@ def test_deliver_published_waits_for_a_lagging_subscriber(make_node, executor, s
     listener = subprocess.Popen([sys.executable, '-c', LISTENER], stdout=subprocess.PIPE,
                                 text=True, env=dict(os.environ))
     try:
-        assert listener.stdout.readline().strip() == 'listening'
+        ready, _, _ = select.select([listener.stdout], [], [], 60.0)
+        assert ready and listener.stdout.readline().strip() == 'listening', 'no listener in 60 s'
         spin(executor, lambda: pub.get_subscription_count() == 1, 30.0, 'the listener')
         assert params.deliver_published(node, 10.0)  # nothing published: nothing to wait for
         os.kill(listener.pid, signal.SIGSTOP)  # a subscriber that lags: no acknowledgement

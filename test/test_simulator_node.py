@@ -309,6 +309,27 @@ def test_realtime_stop_time_ends_the_run_and_re_sends_the_final_clock(make_node,
 
 
 @pytest.mark.ros
+def test_a_reset_after_the_end_stops_the_re_sent_final_clock(make_node, executor, spin):
+    sim, probe = make_pair(make_node, executor, spin, {'mode': 'realtime', 'stop_time': 0.02})
+    state = {'reset_at': None, 'clocks': None}
+    deadline = time.monotonic() + 30.0
+
+    def until():
+        final = [m for m in probe.clocks if conversions.time_to_ns(m.clock) == 20 * MS]
+        if state['reset_at'] is None and len(final) >= 2:
+            sim._on_reset(Trigger.Request(), Trigger.Response())
+            state['reset_at'], state['clocks'] = time.monotonic(), len(probe.clocks)
+        late = state['reset_at'] is not None and time.monotonic() - state['reset_at'] > 0.5
+        return late or time.monotonic() > deadline
+
+    sim.run(executor, until=until)
+    assert state['reset_at'] is not None, 'the run did not reach its end within 30 s'
+    assert not sim.ended and sim.step == 0
+    after = [conversions.time_to_ns(m.clock) for m in probe.clocks[state['clocks']:]]
+    assert 20 * MS not in after, after  # five re-sends in 0.5 s had it gone on
+
+
+@pytest.mark.ros
 def test_status_says_not_ended_while_the_run_goes_on(make_node, executor, spin):
     sim, probe = make_pair(make_node, executor, spin, {'mode': 'lockstep'})
     sim.publish_status()

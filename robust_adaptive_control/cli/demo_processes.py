@@ -33,6 +33,7 @@ SIGINT_WAIT = 5.0  # s a node gets to stop after SIGINT, before SIGTERM
 SIGTERM_WAIT = 3.0  # s after SIGTERM, before the stacks signal
 STACKS_WAIT = 1.0  # s for a node to write its threads' stacks into its log, before SIGKILL
 STACKS_TAIL_LINES = 60  # lines of the log (the stacks) in the note on a node that needed SIGKILL
+STACK_DUMP_MARK = 'most recent call first'  # in every thread's stack that faulthandler writes
 LOG_TAIL_LINES = 12
 SUMMARY = re.compile(r'final counts: (?P<pairs>.*)$')
 
@@ -200,20 +201,23 @@ class NodeProcess:
         """
         escalation = ((None, wait), (signal.SIGTERM, SIGTERM_WAIT),
                       (STACKS_SIGNAL, STACKS_WAIT), (signal.SIGKILL, None))
-        stacks = ''
         for sig, timeout in escalation:
             if sig is not None:
                 self.popen.send_signal(sig)
-            if sig == STACKS_SIGNAL:
-                stacks = f' (the stacks of its threads then, from the end of {self.log})'
             try:
                 code = self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
                 continue
             if sig is not None:
                 note = (f'{self.name} did not stop within {wait:g} s of SIGINT: sent '
-                        f'{sig.name}, {describe_exit(code)}{stacks}')
-                return note + (f':\n{log_tail(self.log, STACKS_TAIL_LINES)}' if stacks else '')
+                        f'{sig.name}, {describe_exit(code)}')
+                # A process that had not registered its stack dump yet (still importing) is
+                # ended by the signal itself, and its log has no stacks.
+                tail = log_tail(self.log, STACKS_TAIL_LINES)
+                if sig == signal.SIGKILL and STACK_DUMP_MARK in tail:
+                    note += (f' (the stacks of its threads then, from the end of '
+                             f'{self.log}):\n{tail}')
+                return note
             return None if code == 0 else f'{self.name} stopped with {describe_exit(code)}'
         raise AssertionError('unreachable: SIGKILL ends every process')
 

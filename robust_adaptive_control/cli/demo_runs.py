@@ -51,6 +51,7 @@ from robust_adaptive_control.launch_common import niceness
 from robust_adaptive_control.launch_common import NODES
 from robust_adaptive_control.launch_common import VIEWER
 from robust_adaptive_control.nodes.controller_node import ControllerNode
+from robust_adaptive_control.nodes.recorder_node import drain as recorder_drain
 from robust_adaptive_control.nodes.recorder_node import RecorderNode
 from robust_adaptive_control.nodes.simulator_node import SimulatorNode
 from robust_adaptive_control.nodes.trajectory_node import TrajectoryNode
@@ -62,13 +63,14 @@ STALL_TIMEOUT = 30.0  # s (wall) without simulation progress before the run is g
 # its exit_when_done follows the last /clock within a few ms
 END_GRACE = 10.0
 POLL_PERIOD = 0.1  # s between two looks at the processes and the progress
-# s between the simulator's end and the controller's stop, so that the last state gets its
-# answer: well below the controller's 0.5 s state timeout (in realtime it would then send
-# zeros). A recorder that lags loses nothing by it: every node, when it stops, first waits
-# until its reliable subscribers have acknowledged what it published (params.deliver_published;
-# before, with a 0.5 s drain and no such wait, two test suites running at once lost the last
-# dozen answers of a lockstep run, and the drain was 3 s). The recorder, stopped last, then
-# takes whatever DDS still holds for it (recorder_node.drain).
+# s between the simulator's end and the controller's stop, so that the controller answers the
+# last state: well below the controller's 0.5 s state timeout (in realtime it would then send
+# zeros). An answer that comes later than that is not waited for (the tests allow the last state
+# unanswered). A recorder that lags loses nothing of what was answered: every node, when it
+# stops, first waits until its reliable subscribers have acknowledged what it published
+# (params.deliver_published; before, with a 0.5 s drain and no such wait, two test suites
+# running at once lost the last dozen answers of a lockstep run, and the drain was 3 s). The
+# recorder, stopped last, then takes whatever DDS still holds for it (recorder_node.drain).
 DRAIN_TIME = {'realtime': 0.2, 'lockstep': 0.2}
 PROGRESS_EVERY = 5.0  # s between two progress lines when the output is not a terminal
 # s the nodes get to stop on a terminal's Ctrl-C (sent to the whole process group) before the
@@ -260,8 +262,9 @@ class ProcessRun:
             print(f'{PROG}: live view on {self._view_url()} (Foxglove: Open connection, '
                   'Foxglove WebSocket; docs/viewing.md)', file=sys.stderr)
         # The three together (their start-up is mostly imports and discovery, which overlap):
-        # nothing of the run is published before the simulator starts, and the simulator
-        # starts only once all three are in the graph and the recorder listens.
+        # nothing on the run's topics moves before the simulator starts (the first
+        # diagnostics, on wall-clock timers, may come before the recorder listens), and the
+        # simulator starts only once all three are in the graph and the recorder listens.
         for name in ('recorder', 'trajectory', 'controller'):
             self._launch(name)
         listened = ('reference', 'effort_commands', 'controller/state')
@@ -341,7 +344,8 @@ class ProcessRun:
             status = self.monitor.status
             self.progress.update(float(status.get('sim_time', 0.0)), note)
             if status.get('ended') == 'true':
-                ended_at = time.monotonic() if ended_at is None else ended_at
+                if ended_at is None:
+                    ended_at = time.monotonic()
                 if time.monotonic() - ended_at > END_GRACE:
                     self._end_without_trajectory()
                     return
@@ -512,3 +516,6 @@ class ComposedRun:
         end = time.monotonic() + DRAIN_TIME[self.options.mode]
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=POLL_PERIOD / 10.0)
+        # One process: no node stops (and delivers) before the bag is closed; take what DDS
+        # still holds for the recorder, as the recorder process does at its stop.
+        recorder_drain(executor, nodes['recorder'])

@@ -486,13 +486,14 @@ class SimulatorNode(Node):
         ``exit_when_done``) would wait for ever. Re-sent every :data:`END_CLOCK_PERIOD` s, the
         final time reaches it; the same time again is no jump.
         """
-        stamp = round(self._plant.k * self._ns_per_step)
         sent = time.monotonic()
         while params.running(self) and not done():
             executor.spin_once(timeout_sec=END_CLOCK_PERIOD)
             now = time.monotonic()
-            if self._clock_pub is not None and now - sent >= END_CLOCK_PERIOD:
-                self._publish_clock(stamp)
+            # Only while ended: a ~/reset puts the plant back at step 0 (and then publishes
+            # that state and its own /clock).
+            if self._clock_pub is not None and self.ended and now - sent >= END_CLOCK_PERIOD:
+                self._publish_clock(round(self._plant.k * self._ns_per_step))
                 sent = now
 
     def summary(self) -> str:

@@ -105,18 +105,27 @@ def segments() -> set[str]:
         return set()
 
 
-def remove_dead_segments(before: set[str]) -> int:
+def remove_dead_segments(before: set[str], min_age: float = 0.0) -> int:
     """
     Remove the segments created since ``before`` whose owner is gone; return how many.
 
     Owner gone: the segment's ``_el`` lock file exists and can be locked (a live participant
     holds it). Entries without a lock file are left alone (they may be being created).
+
+    :param min_age: leave lock files younger than this (s): a participant of another run on
+        the machine may have created its lock file and not locked it yet.
     """
     removed = 0
+    now = time.time()
     for name in sorted(segments() - before):
         if not name.endswith('_el'):
             continue
         lock = SHM / name
+        try:
+            if now - lock.stat().st_mtime < min_age:
+                continue
+        except OSError:
+            continue
         try:
             fd = os.open(lock, os.O_RDWR)
         except OSError:

@@ -319,3 +319,57 @@ def test_the_sweep_command_runs_a_study_and_reports(tmp_path):
     assert unreachable.returncode == 1 and 'cannot reach the Dask scheduler' in \
         unreachable.stderr
     assert not Path(tmp_path / 'u' / 'results.parquet').exists()
+
+
+def _first_chunk_then(signum, study_file, out):
+    """Start ``sweep`` in this process's own run (``--workers 0``), send ``signum`` once its
+    first chunk is kept; return the finished process and its stderr."""
+    # SIG_DFL in the child: a test run started in the background inherits an ignored SIGINT.
+    proc = subprocess.Popen([sys.executable, '-m', 'robust_adaptive_control.cli.sweep',
+                             str(study_file), '-o', str(out), '--workers', '0', '--no-figures',
+                             '--no-progress'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 300
+        while not chunk_path(out, 0).is_file():
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, 'no chunk in 300 s'
+            time.sleep(0.02)
+        proc.send_signal(signum)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc, stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_an_interrupted_sweep_command_says_what_it_kept_and_continues(signum, tmp_path):
+    # 20 chunks of 30 whole joint runs (about 0.3 s each): the signal, sent when the first is
+    # kept, comes seconds before the end.
+    total = 20
+    study_file = tmp_path / 'study.yaml'
+    study_file.write_text(yaml.safe_dump(JOINT | {'runs': 30 * total}))
+    out = tmp_path / 'out'
+    proc, stderr = _first_chunk_then(signum, study_file, out)
+    assert proc.returncode == 130, stderr
+    assert 'Traceback' not in stderr
+    last = stderr.strip().splitlines()[-1]
+    kept = sorted((out / 'chunks').glob('chunk_*.parquet'))
+    assert 1 <= len(kept) < total
+    assert last == (f'sweep: interrupted: {len(kept)} of {total} chunks are kept in {out}; the '
+                    f'same command continues the study')
+    assert not (out / 'results.parquet').exists()
+    # The rest of the study (a shorter file would be another study): only the missing chunks.
+    mtimes = [p.stat().st_mtime_ns for p in kept]
+    again = subprocess.run([sys.executable, '-m', 'robust_adaptive_control.cli.sweep',
+                            str(study_file), '-o', str(out), '--workers', '0', '--no-figures',
+                            '--no-progress'], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert (f'resumed: {len(kept)} chunks were already done, {total - len(kept)} computed now'
+            in again.stderr)
+    assert [p.stat().st_mtime_ns for p in kept] == mtimes
+    assert len(res.read_parquet(out / 'results.parquet')[res.RUN]) == 30 * total

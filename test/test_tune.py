@@ -1,5 +1,6 @@
 """Gain tuning: the constrained search, the parameter file, and its check in the ROS loop."""
 
+import signal
 import subprocess
 import sys
 
@@ -124,3 +125,71 @@ def test_tune_refuses_a_study_without_a_tune_section(tmp_path):
                           timeout=120)
     assert proc.returncode == 1
     assert proc.stderr.strip().endswith('has no "tune:" section')
+
+
+@pytest.mark.slow
+def test_an_interrupted_tuning_exits_130_and_writes_nothing(tmp_path):
+    study_file = tmp_path / 'study.yaml'
+    study_file.write_text(yaml.safe_dump(STUDY | {'runs': 60, 'chunk_size': 30, 'tune': STUDY[
+        'tune'] | {'trials': 100000}}))
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([sys.executable, '-m', 'robust_adaptive_control.cli.tune',
+                             str(study_file), '-o', str(out), '--workers', '0'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stderr.readline()  # printed once the executor is up, before the trials
+        assert first.startswith('tune: 100000 trials of 60 runs'), first
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert 'Traceback' not in stderr
+    assert stderr.strip().splitlines()[-1] == (
+        'tune: interrupted: no trial is kept (a tuning is not resumed; start it again)')
+    assert not out.exists()
+
+
+class _DemoInterrupted:
+    """A demo process whose wait is cut by Ctrl-C; it records the signals it gets."""
+
+    def __init__(self, *args, **kwargs):
+        self.signals = []
+        self.calls = 0
+        _DemoInterrupted.last = self
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def communicate(self, timeout=None):
+        self.calls += 1
+        if self.calls == 1:
+            raise KeyboardInterrupt
+        return '', ''
+
+    def send_signal(self, signum):
+        self.signals.append(signum)
+
+    def kill(self):
+        self.signals.append(signal.SIGKILL)
+
+
+def test_an_interrupted_verification_stops_the_demo_with_sigint_and_keeps_the_gains(
+        tmp_path, monkeypatch, capsys):
+    from robust_adaptive_control.cli import tune as tune_cli
+    monkeypatch.setattr(tune_cli.subprocess, 'Popen', _DemoInterrupted)
+    study_file = tmp_path / 'study.yaml'
+    study_file.write_text(yaml.safe_dump(STUDY | {'tune': STUDY['tune'] | {'trials': 2}}))
+    out = tmp_path / 'out'
+    code = tune_cli.main([str(study_file), '-o', str(out), '--workers', '0', '--verify'])
+    assert code == 130
+    # SIGINT, as a terminal's Ctrl-C: the demo then stops its nodes (a kill would leave them).
+    assert _DemoInterrupted.last.signals == [signal.SIGINT]
+    assert (out / 'tuned_gains.yaml').is_file()
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f'tune: interrupted: the tuned gains are in {out / "tuned_gains.yaml"}, not verified')

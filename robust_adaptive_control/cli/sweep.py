@@ -5,23 +5,50 @@ The study's runs go to a local Dask cluster (one worker process per core) unless
 ``--scheduler tcp://HOST:PORT`` names an existing one, or ``--workers 0`` runs them in this
 process. The output folder (``--output``, default ``study_<name>``) gets ``results.parquet``
 (``--csv`` adds ``results.csv``), ``summary.json``, ``summary.md`` and ``figures/``; an
-interrupted study started again with the same file and folder continues where it stopped.
-Exit status: 0 done, 1 a study that cannot run (one ``sweep: error:`` line), 2 bad arguments.
+interrupted study (Ctrl-C or SIGTERM: the finished chunks are kept, one line says how many)
+started again with the same file and folder continues where it stopped.
+Exit status: 0 done, 1 a study that cannot run (one ``sweep: error:`` line), 2 bad arguments,
+130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+import signal
 import sys
 
 from robust_adaptive_control.studies.study import load_study
 from robust_adaptive_control.studies.summary import worst_text
 from robust_adaptive_control.studies.sweep import Executor
 from robust_adaptive_control.studies.sweep import ExecutorError
+from robust_adaptive_control.studies.sweep import kept_chunks
 from robust_adaptive_control.studies.sweep import sweep
 
 PROG = 'sweep'
+# The shell's convention for a command ended by SIGINT (128 + 2).
+EXIT_INTERRUPTED = 130
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """
+    Within the block, SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C does (``sweep`` and ``tune``).
+
+    So a study ended by ``kill`` closes its cluster and reports what it kept instead of dying
+    where it stands. SIGINT keeps Python's handler (or the ignore a background job inherits).
+    """
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def add_executor_options(parser: argparse.ArgumentParser) -> None:
@@ -77,17 +104,29 @@ def main(argv: list[str] | None = None) -> int:
     :return: 0 when the study ran, 1 when it cannot (one line on stderr).
     """
     args = build_parser().parse_args(argv)
+    study = output = None
     try:
-        study = load_study(args.study)
-        output = args.output or Path(f'study_{study.name}')
-        with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
-            print(f'{PROG}: {study.runs} runs of {study.scenario} in chunks of '
-                  f'{study.chunk_size} on {executor.description} -> {output}', file=sys.stderr)
-            outcome = sweep(study, output, executor, csv=args.csv, figures=not args.no_figures,
-                            progress=not args.no_progress, restart=args.restart)
+        with sigterm_interrupts():
+            study = load_study(args.study)
+            output = args.output or Path(f'study_{study.name}')
+            with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
+                print(f'{PROG}: {study.runs} runs of {study.scenario} in chunks of '
+                      f'{study.chunk_size} on {executor.description} -> {output}',
+                      file=sys.stderr)
+                outcome = sweep(study, output, executor, csv=args.csv,
+                                figures=not args.no_figures, progress=not args.no_progress,
+                                restart=args.restart)
     except (ValueError, OSError, ExecutorError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        if study is None:
+            print(f'\n{PROG}: interrupted', file=sys.stderr)
+        else:
+            kept, total = kept_chunks(study, output)
+            print(f'\n{PROG}: interrupted: {kept} of {total} chunks are kept in {output}; the '
+                  f'same command continues the study', file=sys.stderr)
+        return EXIT_INTERRUPTED
     if outcome.reused:
         print(f'{PROG}: resumed: {outcome.reused} chunks were already done, {outcome.computed} '
               f'computed now', file=sys.stderr)

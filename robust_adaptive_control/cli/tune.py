@@ -8,7 +8,7 @@ Dask cluster, ``--scheduler``, or ``--workers 0``). Written into the output fold
 (every trial). ``--verify`` then runs a lockstep ``demo`` with that file and checks that the ROS
 loop gives the headless metrics of the base scenario with the tuned gains (1e-5 relative).
 Exit status: 0 done (and verified), 1 no feasible trial, a failed verification or a study that
-cannot run, 2 bad arguments.
+cannot run, 2 bad arguments, 130 interrupted (Ctrl-C or SIGTERM; a tuning is not resumed).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+import signal
 import subprocess
 import sys
 from typing import Any
@@ -26,6 +27,8 @@ from robust_adaptive_control.cli.analyze import analyze_log
 from robust_adaptive_control.cli.demo_report import EXIT_BAD_RUN
 from robust_adaptive_control.cli.demo_report import EXIT_OK
 from robust_adaptive_control.cli.sweep import add_executor_options
+from robust_adaptive_control.cli.sweep import EXIT_INTERRUPTED
+from robust_adaptive_control.cli.sweep import sigterm_interrupts
 from robust_adaptive_control.launch_common import config_file
 from robust_adaptive_control.launch_common import DEMO_SCENARIOS
 from robust_adaptive_control.scenarios import run_scenario
@@ -40,6 +43,8 @@ import yaml
 
 PROG = 'tune'
 RTOL, ATOL = 1e-5, 1e-9  # bag metrics against the headless run, as the demo's own tests
+# How long an interrupted --verify waits for its demo to stop its nodes after SIGINT (s).
+DEMO_STOP_WAIT = 60.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='run a lockstep demo with the tuned gains and compare its metrics '
                         'with the headless run')
     return parser
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM after something was written (the message says what)."""
 
 
 def demo_scenario(study: Study) -> str:
@@ -77,9 +86,21 @@ def verify(study: Study, gains: dict[str, float], params: Path, folder: Path) ->
     cmd = [sys.executable, '-m', 'robust_adaptive_control.cli.demo', '--scenario', scenario,
            '--lockstep', '--duration', repr(duration), '--controller-params', str(params),
            '--output', str(folder), '--no-figures']
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:
+        try:
+            stdout, stderr = proc.communicate(timeout=1800)
+        except BaseException:
+            # Interrupted (or timed out): the demo stops its nodes on SIGINT; a kill would
+            # leave them running.
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=DEMO_STOP_WAIT)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            raise
     log = folder.parent / 'verify_demo.log'
-    log.write_text(proc.stdout + proc.stderr, encoding='utf-8')
+    log.write_text(stdout + stderr, encoding='utf-8')
     # 3: the run ended but its verdict is FAIL: the paper's bands are the nominal gains'
     # (tuned gains may leave one, a torque peak above the nominal 10 N m, say); the run still
     # counts here, where the question is whether the loop reproduces the headless metrics.
@@ -88,7 +109,7 @@ def verify(study: Study, gains: dict[str, float], params: Path, folder: Path) ->
     record = json.loads((folder / 'metrics.json').read_text(encoding='utf-8'))[scenario]
     if not record.get('ended'):
         raise ValueError(f'the lockstep demo did not reach the end of the reference; see {log}')
-    verdict = [line for line in proc.stdout.splitlines() if line.startswith('demo: ')]
+    verdict = [line for line in stdout.splitlines() if line.startswith('demo: ')]
     if verdict:
         print(f'{PROG}: the lockstep run: {verdict[-1][len("demo: "):]}', file=sys.stderr)
     model = DEMO_SCENARIOS[scenario].model
@@ -143,39 +164,54 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{PROG}: error: --trials must be >= 1 (got {args.trials})', file=sys.stderr)
         return 1
     try:
-        study = load_study(args.study)
-        if study.tune is None:
-            raise ValueError(f'study {study.name!r} has no "tune:" section')
-        if args.verify:
-            demo_scenario(study)
-        output = args.output or Path(f'tune_{study.name}')
-        with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
-            print(f'{PROG}: {args.trials or study.tune.trials} trials of {study.runs} runs of '
-                  f'{study.scenario} on {executor.description}', file=sys.stderr)
-            outcome = tune(study, executor, trials=args.trials, progress=True)
-        path = _write(output, study, outcome)
-        if outcome.gains is None:
-            raise ValueError(f'no feasible trial: each one exceeded the torque limit '
-                             f'{study.tune.torque_limit:g} N m, had a run that diverged or never '
-                             f'met the objective, or had gains the law refuses; see '
-                             f'{output / "tune.json"}')
-        gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
-        base = outcome.baseline
-        before = (f'{base["unbounded"]} run(s) diverged' if base['unbounded']
-                  else f'{base["value"]:.4g}')
-        print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
-              f"(the study's gains: {before}), peak torque {outcome.peak:.4g} N m")
-        print(f'{PROG}: wrote {path}', file=sys.stderr)
-        if args.verify:
-            bad = verify(study, outcome.gains, path, output / 'verify_demo')
-            if bad:
-                raise ValueError('the lockstep demo does not reproduce the headless metrics: '
-                                 + '; '.join(bad))
-            print(f'verified: the lockstep demo with {path.name} gives the headless metrics '
-                  f'(rtol {RTOL:g})')
+        with sigterm_interrupts():
+            return _run(args)
     except (ValueError, OSError, ExecutorError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
+    except Interrupted as exc:
+        print(f'\n{PROG}: interrupted: {exc}', file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        print(f'\n{PROG}: interrupted: no trial is kept (a tuning is not resumed; start it '
+              f'again)', file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _run(args: argparse.Namespace) -> int:
+    study = load_study(args.study)
+    if study.tune is None:
+        raise ValueError(f'study {study.name!r} has no "tune:" section')
+    if args.verify:
+        demo_scenario(study)
+    output = args.output or Path(f'tune_{study.name}')
+    with Executor(args.scheduler, args.workers, args.connect_timeout) as executor:
+        print(f'{PROG}: {args.trials or study.tune.trials} trials of {study.runs} runs of '
+              f'{study.scenario} on {executor.description}', file=sys.stderr)
+        outcome = tune(study, executor, trials=args.trials, progress=True)
+    path = _write(output, study, outcome)
+    if outcome.gains is None:
+        raise ValueError(f'no feasible trial: each one exceeded the torque limit '
+                         f'{study.tune.torque_limit:g} N m, had a run that diverged or never '
+                         f'met the objective, or had gains the law refuses; see '
+                         f'{output / "tune.json"}')
+    gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
+    base = outcome.baseline
+    before = (f'{base["unbounded"]} run(s) diverged' if base['unbounded']
+              else f'{base["value"]:.4g}')
+    print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
+          f"(the study's gains: {before}), peak torque {outcome.peak:.4g} N m")
+    print(f'{PROG}: wrote {path}', file=sys.stderr)
+    if args.verify:
+        try:
+            bad = verify(study, outcome.gains, path, output / 'verify_demo')
+        except KeyboardInterrupt:
+            raise Interrupted(f'the tuned gains are in {path}, not verified') from None
+        if bad:
+            raise ValueError('the lockstep demo does not reproduce the headless metrics: '
+                             + '; '.join(bad))
+        print(f'verified: the lockstep demo with {path.name} gives the headless metrics '
+              f'(rtol {RTOL:g})')
     return 0
 
 

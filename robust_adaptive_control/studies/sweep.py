@@ -345,6 +345,12 @@ def sweep(study: Study, output: Path, executor: Executor, *, csv: bool = False,
     return SweepOutcome(table, summary, output, len(finished), len(bounds) - len(finished))
 
 
+def kept_chunks(study: Study, output: Path) -> tuple[int, int]:
+    """``(finished, total)``: the chunks of ``study`` kept in ``output``, and how many it has."""
+    bounds = chunk_bounds(study)
+    return sum(chunk_path(output, i).is_file() for i in range(len(bounds))), len(bounds)
+
+
 def remove_chunks(output: Path) -> None:
     """Forget the finished chunks of a study folder (to start it again)."""
     shutil.rmtree(Path(output) / CHUNKS, ignore_errors=True)

@@ -322,8 +322,11 @@ def test_the_sweep_command_runs_a_study_and_reports(tmp_path):
 
 
 def _first_chunk_then(signum, study_file, out):
-    """Start ``sweep`` in this process's own run (``--workers 0``), send ``signum`` once its
-    first chunk is kept; return the finished process and its stderr."""
+    """
+    Start ``sweep`` (``--workers 0``) and send ``signum`` once its first chunk is kept.
+
+    :return: the finished process and its stderr.
+    """
     # SIG_DFL in the child: a test run started in the background inherits an ignored SIGINT.
     proc = subprocess.Popen([sys.executable, '-m', 'robust_adaptive_control.cli.sweep',
                              str(study_file), '-o', str(out), '--workers', '0', '--no-figures',

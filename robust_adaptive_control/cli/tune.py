@@ -131,6 +131,13 @@ def verify(study: Study, gains: dict[str, float], params: Path, folder: Path) ->
     return bad
 
 
+def baseline_text(baseline: dict[str, Any]) -> str:
+    """Say how the study's own gains did: their score, or how many runs diverged with them."""
+    if baseline['unbounded']:
+        return f'{baseline["unbounded"]} run(s) diverged'
+    return f'{baseline["value"]:.4g}'
+
+
 def _write(output: Path, study: Study, outcome: Any) -> Path:
     output.mkdir(parents=True, exist_ok=True)
     (output / 'tune.json').write_text(json.dumps({
@@ -142,8 +149,7 @@ def _write(output: Path, study: Study, outcome: Any) -> Path:
     if outcome.gains is not None:
         header = (f'# Gains tuned by `tune` on study {study.name!r}: {study.tune.statistic} of '
                   f'{study.objective} = {outcome.value:.6g} over {study.runs} runs\n'
-                  f'# (the study\'s own gains: {outcome.baseline["value"]:.6g}, '
-                  f'{outcome.baseline["unbounded"]} run(s) diverged); peak torque '
+                  f"# (the study's own gains: {baseline_text(outcome.baseline)}); peak torque "
                   f'{outcome.peak:.4g} N m <= {study.tune.torque_limit:g} N m.\n'
                   f'# Use: ros2 run robust_adaptive_control controller --ros-args --params-file '
                   f'<config> --params-file {path.name}\n')
@@ -196,11 +202,9 @@ def _run(args: argparse.Namespace) -> int:
                          f'met the objective, or had gains the law refuses; see '
                          f'{output / "tune.json"}')
     gains = ', '.join(f'{k} = {v:.4g}' for k, v in outcome.gains.items())
-    base = outcome.baseline
-    before = (f'{base["unbounded"]} run(s) diverged' if base['unbounded']
-              else f'{base["value"]:.4g}')
     print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
-          f"(the study's gains: {before}), peak torque {outcome.peak:.4g} N m")
+          f"(the study's gains: {baseline_text(outcome.baseline)}), peak torque "
+          f'{outcome.peak:.4g} N m')
     print(f'{PROG}: wrote {path}', file=sys.stderr)
     if args.verify:
         try:

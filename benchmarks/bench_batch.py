@@ -3,9 +3,10 @@ Batched headless runs: simulated seconds per wall second, against looping the si
 
 Measured in one run, on this machine: the arm with the Cartesian law (5 s runs) and the joint
 with the MRAC (150 s runs) through the compiled batch kernels in this process (one core), the
-same runs looped through ``scenarios.run_scenario`` (a sample, scaled), a whole ``sweep`` of a
-1000-run arm study on a local Dask cluster of 1 and of 2 workers (cluster start-up included and
-reported apart), and the numpy-over-the-batch-axis plant step that the compiled loop replaced.
+same runs looped through ``scenarios.run_scenario`` (a sample, scaled), the runs of a 1000-run
+arm study on a local Dask cluster of 1 and of 2 warm workers (the cluster's start reported
+apart), the whole study end to end in a fresh cluster (start, runs, files, figures), and the
+numpy-over-the-batch-axis plant step that the compiled loop replaced.
 Median of ``--repeats``; the spread is min..max. Aims: arm >= 1000 x real time aggregate, joint
 >= 10000 x. Not a test.
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from pathlib import Path
 import statistics
 import tempfile
 import time
@@ -28,6 +30,7 @@ from robust_adaptive_control.scenarios import run_scenario
 from robust_adaptive_control.studies.study import parse_study
 from robust_adaptive_control.studies.sweep import evaluate
 from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.sweep import sweep
 
 
 def _runs(name: str, count: int) -> list:
@@ -52,7 +55,7 @@ def _spread(values: list[float]) -> str:
 
 
 STUDY = {'name': 'bench', 'scenario': 'arm_default', 'runs': 1000, 'seed': 1, 'chunk_size': 50,
-         'parameters': {f'{w}_{i}': {'range': [0.7, 1.3]} for w in ('mass', 'inertia')
+         'parameters': {f'{w}_{i}': {'range': [0.7, 1.3]} for w in ('mass', 'com', 'inertia')
                         for i in (1, 2, 3)} | {'seed': {'integers': [0, 99999]}},
          'fixed': {'d_max': 0.1}}
 
@@ -85,6 +88,18 @@ def main() -> None:
         print(f'sweep of {study.runs} arm runs of 5 s, local Dask cluster of {workers} '
               f'worker(s): {_spread(walls)} s, {_spread(rate)} x real time aggregate '
               f'(cluster start {start:.1f} s, not included)')
+    # End to end, as `sweep` runs it (imports aside): a new cluster whose workers load the
+    # cached kernels, the runs, the chunk files, results, summary and figures.
+    ends = []
+    for _ in range(args.repeats):
+        with tempfile.TemporaryDirectory() as folder:
+            t0 = time.perf_counter()
+            with Executor(workers=2) as executor:
+                sweep(study, Path(folder) / 'study', executor, progress=False)
+            ends.append(time.perf_counter() - t0)
+    print(f'whole study of {study.runs} arm runs of 5 s, new local cluster of 2 workers, files '
+          f'and figures: {_spread(ends)} s, {_spread([study.runs * 5.0 / e for e in ends])} x '
+          f'real time aggregate')
     # The alternative measured first: numpy over the batch axis (the plant step alone).
     arm = get_scenario('arm_default')
     fp = np.zeros(N_FLOAT)
@@ -122,9 +137,11 @@ def _numpy_rk4(a, xs, dt):
         bs2, as23, cs3 = a.B * np.sin(q2), a.A * np.sin(q2 + q3), a.Cc * np.sin(q3)
         w23 = w2 + w3
         c3t = cs3 * w3 * (2.0 * (w1 + w2) + w3)
-        r1 = 0.1 - (-bs2 * (2.0 * w1 * w2 + w2 * w2) - as23 * w23 * (2.0 * w1 + w23) - c3t)
-        r2 = 0.2 - ((bs2 + as23) * w1 * w1 - c3t)
-        r3 = -(as23 * w1 * w1 + cs3 * (w1 + w2) ** 2)
+        # the same torques (0.1, 0.2, 0) and viscous friction as the compiled step
+        r1 = 0.1 - (-bs2 * (2.0 * w1 * w2 + w2 * w2) - as23 * w23 * (2.0 * w1 + w23) - c3t
+                    + a.f1 * w1)
+        r2 = 0.2 - ((bs2 + as23) * w1 * w1 - c3t + a.f2 * w2)
+        r3 = -(as23 * w1 * w1 + cs3 * (w1 + w2) ** 2 + a.f3 * w3)
         c11, c12 = m22 * m33 - m23 * m23, m13 * m23 - m12 * m33
         c13, c22 = m12 * m23 - m13 * m22, m11 * m33 - m13 * m13
         c23, c33 = m12 * m13 - m11 * m23, m11 * m22 - m12 * m12
@@ -142,7 +159,9 @@ def _numpy_rk4(a, xs, dt):
                w2 + dt * k3[1], w3 + dt * k3[2])
     s = dt / 6.0
     w = (w1, w2, w3)
-    return (q1 + s * 6.0 * w1, q2 + s * 6.0 * w2, q3 + s * 6.0 * w3,
+    q = (q1, q2, q3)
+    # positions: the RK4 sum of the stages' rates (w, w + h k1, w + h k2, w + dt k3)
+    return (*(q[i] + s * (6.0 * w[i] + dt * (k1[i] + k2[i] + k3[i])) for i in range(3)),
             *(w[i] + s * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(3)))
 
 

@@ -1,6 +1,7 @@
 # The arm with the Cartesian law over +-30 % mismatch of every inertial parameter of the real
-# arm (masses and inertias of the three links, each drawn on its own), the nominal model fixed
-# at the data of theory 4.1, with the disturbance of the robustness runs (d_max = 0.1 N m, a
+# arm (masses, centres of mass and inertias of the three links, each drawn on its own), the
+# nominal model fixed at the data of theory 4.1 (its centres of mass at the real arm's default
+# ones), with the disturbance of the robustness runs (d_max = 0.1 N m, a
 # new seed per run). docs/studies.md shows its results.
 name: arm_inertia_30pct
 scenario: arm_default
@@ -13,6 +14,9 @@ parameters:
   mass_1: {range: [0.7, 1.3]}
   mass_2: {range: [0.7, 1.3]}
   mass_3: {range: [0.7, 1.3]}
+  com_1: {range: [0.7, 1.3]}
+  com_2: {range: [0.7, 1.3]}
+  com_3: {range: [0.7, 1.3]}
   inertia_1: {range: [0.7, 1.3]}
   inertia_2: {range: [0.7, 1.3]}
   inertia_3: {range: [0.7, 1.3]}

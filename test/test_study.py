@@ -30,7 +30,8 @@ def test_every_shipped_study_file_loads(path):
 def test_the_example_study_loads():
     study = load_study(EXAMPLE)
     assert study.runs == 1000 and study.scenario == 'arm_default'
-    assert set(study.names) >= {f'{w}_{i}' for w in ('mass', 'inertia') for i in (1, 2, 3)}
+    # every inertial parameter of the three links
+    assert set(study.names) >= {f'{w}_{i}' for w in ('mass', 'com', 'inertia') for i in (1, 2, 3)}
     assert study.tune is not None and study.tune.statistic == 'max'
 
 
@@ -127,11 +128,14 @@ def test_bad_files_give_one_clear_error(tmp_path):
 
 def test_apply_scales_plant_data_and_sets_gains_and_initial_errors():
     base = get_scenario('arm_default')
-    run = apply(base, {'mass_2': 1.2, 'inertia_3': 0.8, 'lam_y': 7.0, 'gamma': 3.0,
-                       'd_max': 0.05, 'seed': 12.0, 'offset_y': 0.01, 'q3_0': 1.4})
+    run = apply(base, {'mass_2': 1.2, 'inertia_3': 0.8, 'com_3': 1.1, 'lam_y': 7.0,
+                       'gamma': 3.0, 'd_max': 0.05, 'seed': 12.0, 'offset_y': 0.01,
+                       'q3_0': 1.4})
     assert run.real.masses[1] == pytest.approx(base.real.masses[1] * 1.2, rel=1e-15)
     assert run.real.masses[0] == base.real.masses[0]
     assert run.real.inertias[2] == pytest.approx(base.real.inertias[2] * 0.8, rel=1e-15)
+    assert run.real.com[2] == pytest.approx(base.real.com[2] * 1.1, rel=1e-15)
+    assert run.real.com[:2] == base.real.com[:2]
     assert run.nominal == base.nominal  # the controller's model stays
     assert run.gains.lam == (10.0, 7.0) and run.gains.gamma == (3.0,) * 5
     assert (run.d_max, run.seed, run.initial_offset, run.q3_0) == (0.05, 12, (0.05, 0.01), 1.4)

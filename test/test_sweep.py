@@ -28,7 +28,7 @@ import yaml
 ARM = {'name': 'small_arm', 'scenario': 'arm_default', 'runs': 12, 'seed': 5, 'chunk_size': 4,
        'duration': 2.5,
        'parameters': {'mass_2': {'range': [0.7, 1.3]}, 'inertia_3': {'range': [0.7, 1.3]},
-                      'seed': {'integers': [0, 50]}},
+                      'com_3': {'range': [0.7, 1.3]}, 'seed': {'integers': [0, 50]}},
        'fixed': {'d_max': 0.1}}
 # Joint runs of the whole 150 s: a chunk of 30 takes about 0.3 s, long enough to kill a worker
 # while it holds one.

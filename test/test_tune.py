@@ -9,10 +9,12 @@ from robust_adaptive_control.analysis.metrics import metrics
 from robust_adaptive_control.scenarios import run_scenario
 from robust_adaptive_control.studies.study import parse_study
 from robust_adaptive_control.studies.sweep import Executor
+from robust_adaptive_control.studies.tune import baseline_better
 from robust_adaptive_control.studies.tune import params_file
 from robust_adaptive_control.studies.tune import PENALTY
 from robust_adaptive_control.studies.tune import tune
 from robust_adaptive_control.studies.tune import tuned_scenario
+from robust_adaptive_control.studies.tune import TuneOutcome
 import yaml
 
 STUDY = {'name': 'tune_small', 'scenario': 'arm_default', 'runs': 6, 'seed': 1,
@@ -193,3 +195,16 @@ def test_an_interrupted_verification_stops_the_demo_with_sigint_and_keeps_the_ga
     assert (out / 'tuned_gains.yaml').is_file()
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
         f'tune: interrupted: the tuned gains are in {out / "tuned_gains.yaml"}, not verified')
+
+
+@pytest.mark.parametrize(('baseline', 'better'), [
+    ({'value': 0.001, 'peak': 20.0, 'unbounded': 0}, True),
+    ({'value': 0.003, 'peak': 20.0, 'unbounded': 0}, False),   # scores worse
+    ({'value': 0.001, 'peak': 60.0, 'unbounded': 0}, False),   # over the torque limit
+    ({'value': 1001.0, 'peak': None, 'unbounded': 1}, False),  # a run diverged
+])
+def test_baseline_better_only_when_the_own_gains_are_feasible_and_score_lower(baseline, better):
+    outcome = TuneOutcome(gains={'lam_x': 8.0}, value=0.002, peak=30.0, baseline=baseline,
+                          trials=[])
+    assert baseline_better(outcome, 50.0) is better
+    assert not baseline_better(TuneOutcome(None, None, None, baseline, []), 50.0)

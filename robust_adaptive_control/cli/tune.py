@@ -36,6 +36,7 @@ from robust_adaptive_control.studies.study import load_study
 from robust_adaptive_control.studies.study import Study
 from robust_adaptive_control.studies.sweep import Executor
 from robust_adaptive_control.studies.sweep import ExecutorError
+from robust_adaptive_control.studies.tune import baseline_better
 from robust_adaptive_control.studies.tune import params_file
 from robust_adaptive_control.studies.tune import tune
 from robust_adaptive_control.studies.tune import tuned_scenario
@@ -205,6 +206,11 @@ def _run(args: argparse.Namespace) -> int:
     print(f'best: {gains}: {study.tune.statistic} {study.objective} = {outcome.value:.4g} '
           f"(the study's gains: {baseline_text(outcome.baseline)}), peak torque "
           f'{outcome.peak:.4g} N m')
+    if baseline_better(outcome, study.tune.torque_limit):
+        base = outcome.baseline
+        print(f"{PROG}: note: the study's own gains score better ({baseline_text(base)}, peak "
+              f"torque {base['peak']:.4g} N m) than every feasible trial; more trials or other "
+              f'ranges may find better gains', file=sys.stderr)
     print(f'{PROG}: wrote {path}', file=sys.stderr)
     if args.verify:
         try:

@@ -46,7 +46,8 @@ KINDS = ('range', 'values', 'integers')
 MAX_RUNS = 10_000_000
 
 _ARM_PLANT = {f'{what}_{i + 1}': (field_name, i) for what, field_name in
-              (('mass', 'masses'), ('inertia', 'inertias'), ('friction', 'friction'))
+              (('mass', 'masses'), ('com', 'com'), ('inertia', 'inertias'),
+               ('friction', 'friction'))
               for i in range(3)}
 _JOINT_PLANT = {name: (name, None) for name in ('alpha0', 'alpha1', 'beta', 'f_v', 'f_c')}
 _RUN = ('d_max', 'seed')

@@ -4,8 +4,9 @@ A study's figures: the objective against each varied parameter, a heat map of tw
 Drawn with matplotlib's Agg backend into ``<output>/figures``: ``objective_vs_parameters.png``
 (one panel per varied parameter, the worst run marked), ``heatmap.png`` (the worst objective
 per cell over the study's two heat-map parameters: a grid's own values, or 12 x 12 bins of a
-Monte-Carlo study) and ``histogram.png`` (the objective over the runs). Diverged runs are drawn
-at the top of each panel in red; refused runs are left out.
+Monte-Carlo study) and ``histogram.png`` (histograms of the objective and of the peak torque
+over the runs). Diverged runs are drawn at the top of each scatter panel in red and counted in
+the histograms' titles; refused runs are left out.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def draw_figures(study: Any, table: res.Table, folder: Path) -> list[Path]:
     top = float(values[finite].max()) if finite.any() else 1.0
     scatter = folder / 'objective_vs_parameters.png'
     paths = [_scatter(study, table, values, keep, finite, top, scatter),
-             _histogram(study, values, finite, folder / 'histogram.png')]
+             _histogram(study, table, values, finite, folder / 'histogram.png')]
     if len(study.names) >= 2:
         paths.append(_heatmap(study, table, values, keep, folder / 'heatmap.png'))
     return paths
@@ -76,15 +77,23 @@ def _scatter(study: Any, table: res.Table, values: np.ndarray, keep: np.ndarray,
     return _save(fig, path)
 
 
-def _histogram(study: Any, values: np.ndarray, finite: np.ndarray, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    ax.hist(values[finite], bins=40, color='tab:blue', alpha=0.8)
-    ax.set_xlabel(study.objective)
-    ax.set_ylabel('runs')
+def _histogram(study: Any, table: res.Table, values: np.ndarray, finite: np.ndarray,
+               path: Path) -> Path:
+    """Histograms of the objective and the peak torque (arm: the largest joint's; joint: u)."""
+    peak = 'torque_peak_max' if 'torque_peak_max' in table else 'input_peak'
+    panels = [(study.objective, values)]
+    if peak in table and peak != study.objective:
+        panels.append((f'{peak} (N m)', np.asarray(table[peak], dtype=float)))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 3.4), squeeze=False)
+    for ax, (label, data) in zip(axes.flat, panels, strict=True):
+        shown = data[finite & np.isfinite(data)]
+        ax.hist(shown, bins=40, color='tab:blue', alpha=0.8)
+        ax.set_xlabel(label)
+        ax.set_ylabel('runs')
+        ax.grid(alpha=0.3)
     diverged = int((~finite & ~np.isnan(values)).sum())
-    ax.set_title(f'{study.name}: {finite.sum()} runs' + (f', {diverged} diverged (not shown)'
-                                                          if diverged else ''), fontsize=10)
-    ax.grid(alpha=0.3)
+    fig.suptitle(f'{study.name}: {int(finite.sum())} runs'
+                 + (f', {diverged} diverged (not shown)' if diverged else ''), fontsize=10)
     return _save(fig, path)
 
 

@@ -161,6 +161,8 @@ class Executor:
                                              silence_logs=logging.ERROR)
                 self.client = Client(self._cluster)
         except (OSError, TimeoutError) as exc:
+            if self.scheduler is None:
+                raise ValueError(f'cannot start the local Dask cluster: {exc}') from None
             raise ValueError(f'cannot reach the Dask scheduler {self.scheduler}: {exc}'
                              ) from None
         except RuntimeError as exc:  # the worker processes did not start

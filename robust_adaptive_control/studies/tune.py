@@ -42,7 +42,8 @@ class TuneOutcome:
         was feasible.
     :param value: its score (the statistic of the objective).
     :param peak: its largest peak torque over the runs (N m).
-    :param baseline: the score and peak of the study's own gains (trial 0), for comparison.
+    :param baseline: the score and peak of the study's own gains (run before the trials, not a
+        trial), for comparison.
     :param trials: every trial: number, gains, score, peak, feasible.
     """
 
@@ -147,6 +148,14 @@ def tune(study: Study, executor: Executor, *, trials: int | None = None,
         baseline={'value': base_value, 'peak': base_peak if math.isfinite(base_peak) else None,
                   'unbounded': base_unbounded},
         trials=records)
+
+
+def baseline_better(outcome: TuneOutcome, torque_limit: float) -> bool:
+    """Return True when the study's own gains are feasible and score below the best trial."""
+    base = outcome.baseline
+    return (outcome.value is not None and not base['unbounded'] and base['peak'] is not None
+            and base['value'] is not None and base['peak'] <= torque_limit
+            and base['value'] < outcome.value)
 
 
 def tuned_scenario(study: Study, gains: dict[str, float]) -> Any:

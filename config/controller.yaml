@@ -82,7 +82,8 @@
       missed: 3                 # a state after this many missed steps is late too
       stale_age: 0.02           # s, read after missed steps and older: never answered
       stall_gap: 0.05           # s of simulation time since the last answer: a stall, rejoin
-      rejoin_time: 1.25         # s, blend from the present state back to the reference
+      rejoin_time: 1.5          # s, blend from the present state back to the reference
+      rejoin_plan: true         # shape the arm's blend for its free link (read-only)
       torque_rate: 200.0        # N m/s, torque rate limit while rejoining (from 0 at the resume)
       wall_clock: true          # judge ages against the wall clock (false for a lockstep simulator)
 

@@ -16,9 +16,10 @@ from robust_adaptive_control.control.timing import TimingSettings
 from robust_adaptive_control.control.timing import TimingVerdict
 from robust_adaptive_control.dynamics import planar_arm
 from robust_adaptive_control.scenarios import build_law
-from robust_adaptive_control.scenarios import build_plant
 from robust_adaptive_control.scenarios import build_reference
 from robust_adaptive_control.scenarios import get_scenario
+from robust_adaptive_control.stall_runs import recovery
+from robust_adaptive_control.stall_runs import stall_run
 
 DT = 1e-3
 
@@ -208,86 +209,49 @@ def test_start_rejoin_reseats_a_reference_model_and_blends_an_arm_reference():
     assert_allclose(v, planar_arm.jacobian(scenario.nominal, q) @ qd, atol=1e-15)
 
 
-def stall_run(stall_start, stall=2.0, after=3.0, brake_gain=2.0, policy=True):
-    """
-    Run the default arm headless, with a controller that answers nothing for ``stall`` s.
-
-    The law has the node's torque limit (50 N m per joint, config/controller.yaml). While the
-    controller is silent the plant applies the simulator's timeout brake, tau = -brake_gain q'
-    on the actuated joints (from the first silent step: a coarse model of command_timeout).
-    The first state after the stall is a ``resume`` for :class:`LatePolicy` (``policy``), or
-    answered as if nothing happened (``policy=False``, the behaviour without the rule).
-    """
-    scenario = get_scenario('arm_default')
-    law, plant, reference = build_law(scenario), build_plant(scenario), build_reference(scenario)
-    law.set_gains({'torque_limit': (50.0, 50.0)})
-    late = LatePolicy(law, TimingSettings(dt=DT))
-    n = plant.n
-    active = scenario.real.active
-    stalled = range(round(stall_start / DT), round((stall_start + stall) / DT))
-    resume = stalled.stop
-    out = {'t': [], 'tau': [], 'qd': [], 'err': [], 'theta': []}
-    for k in range(round((stall_start + stall + after) / DT)):
-        x = plant.x
-        q, qd = tuple(x[:n]), tuple(x[n:])
-        t = plant.t
-        if k in stalled:
-            command = tuple(-brake_gain * qd[j] for j in active)
-        else:
-            kind = timing.RESUME if (k == resume and policy) else timing.FRESH
-            verdict = TimingVerdict(kind, 0.0, len(stalled) if k == resume else 0)
-            _, command = late.answer(verdict, t, q, qd, reference,
-                                     lambda ref, t=t, q=q, qd=qd: law.step(t, q, qd, ref))
-        p = planar_arm.forward_kinematics(scenario.real, np.asarray(q))
-        out['t'].append(t)
-        out['tau'].append(command)
-        out['qd'].append(qd)
-        out['err'].append(float(np.hypot(*(p - np.asarray(reference(t)[0])))))
-        out['theta'].append(law.estimates.theta_hat)
-        plant.step(command)
-    return {key: np.asarray(value) for key, value in out.items()}, resume * DT
-
-
-def recovery(run, resume):
-    """Peak |tau| and |q'| after the resume, and the time from it to staying under 1 cm."""
-    after = run['t'] >= resume
-    err = run['err'][after]
-    above = np.flatnonzero(err >= 0.01)
-    back = 0.0 if not len(above) else (math.inf if above[-1] == len(err) - 1
-                                       else run['t'][after][above[-1] + 1] - resume)
-    return np.abs(run['tau'][after]).max(), np.abs(run['qd'][after]).max(), back
+def plain(**kwargs):
+    """Late-state settings with the plain quintic blend (no plan for the free link)."""
+    return TimingSettings(dt=DT, rejoin_plan=False, **kwargs)
 
 
 def test_after_a_2_s_stall_the_arm_rejoins_without_a_torque_burst():
     # The aims for a 2 s controller stall: peak torque <= 15 N m, joint rates <= 10 rad/s, back
-    # under 1 cm within 2 s of the resume. Met for a stall from t = 0.9 s (the passive joint is
-    # then at 1.33 rad at the resume; docs/controller.md has the other phases).
-    run, resume = stall_run(0.9)
+    # under 1 cm within 2 s of the resume. The stall from t = 1.5 s is the demo's; there the
+    # free link turns at -0.7 rad/s at the resume and the tip is 0.8 m from the reference.
+    run, resume = stall_run(1.5)
     peak_tau, peak_qd, back = recovery(run, resume)
-    assert peak_tau <= 15.0 and peak_qd <= 10.0 and back <= 2.0
-    # Adaptation frozen during the rejoin (1.25 s): theta_hat unchanged over it.
-    rejoin = (run['t'] >= resume) & (run['t'] < resume + 1.25)
-    assert rejoin.sum() == 1250 and (run['theta'][rejoin] == run['theta'][rejoin][0]).all()
-    # The same stall answered as an ordinary state: the law sees the whole error at once and
-    # saturates (what the rule prevents; this also shows the first assertion can fail).
-    peak_tau, _, _ = recovery(*stall_run(0.9, policy=False))
+    assert peak_tau <= 15.0 and peak_qd <= 10.0 and back <= 2.0, (peak_tau, peak_qd, back)
+    # Adaptation frozen during the rejoin (1.5 s): theta_hat unchanged over it.
+    rejoin = (run['t'] >= resume) & (run['t'] < resume + 1.5)
+    assert rejoin.sum() == 1500 and (run['theta'][rejoin] == run['theta'][rejoin][0]).all()
+    # The plain quintic blend of the same length: the blend's tip acceleration across the free
+    # link spins it up, and the law needs the 50 N m limit (what the plan prevents; this also
+    # shows that the first assertion can fail).
+    peak_tau, _, _ = recovery(*stall_run(1.5, settings=plain()))
+    assert peak_tau == 50.0
+    # The same stall answered as an ordinary state: the law sees the whole error at once.
+    peak_tau, _, _ = recovery(*stall_run(1.5, policy=False))
     assert peak_tau == 50.0
 
 
 @pytest.mark.slow
-def test_a_stall_at_any_phase_of_the_circle_is_recovered():
-    # Ten stall phases 0.5 .. 4.1 s: every one is back under 1 cm within 2 s and stays there,
-    # commands within the 50 N m limit, no runaway (finite, joint rates below 50 rad/s). The
-    # peak torque and rate aims hold only where the free passive link is not swung towards
-    # the stretched configuration during the stall (7 of these 10; docs/controller.md).
-    met = 0
+def test_a_stall_at_any_phase_of_the_circle_is_recovered_within_the_aims():
+    # Ten stall phases 0.5 .. 4.1 s: with the planned blend every one meets the three aims
+    # (measured: peak torque 1.1-4.2 N m, rates 0.9-5.8 rad/s, back under 1 cm 1.33-1.40 s;
+    # the limits are the aims themselves, with that margin).
     for start in 0.5 + 0.4 * np.arange(10):
         run, resume = stall_run(float(start))
         peak_tau, peak_qd, back = recovery(run, resume)
-        assert np.isfinite(run['qd']).all() and peak_qd < 50.0
-        assert peak_tau <= 50.0 and back <= 2.0, (start, peak_tau, peak_qd, back)
-        met += peak_tau <= 15.0 and peak_qd <= 10.0
-    assert met >= 7
+        assert np.isfinite(run['qd']).all()
+        assert peak_tau <= 15.0 and peak_qd <= 10.0 and back <= 2.0, (start, peak_tau, peak_qd,
+                                                                      back)
+    # The plain blend misses the torque or rate aims at some of these phases (measured: 4 of
+    # the 10 with 1.5 s, at 2.1, 2.5, 2.9 and 3.3 s): the plan is what meets them.
+    missed = 0
+    for start in (2.1, 2.5, 3.3):
+        peak_tau, peak_qd, _ = recovery(*stall_run(start, settings=plain()))
+        missed += peak_tau > 15.0 or peak_qd > 10.0
+    assert missed == 3
 
 
 def test_late_policy_freezes_on_late_states_and_limits_the_first_commands_of_a_rejoin():
@@ -317,7 +281,7 @@ def test_late_policy_freezes_on_late_states_and_limits_the_first_commands_of_a_r
     assert max(abs(a - b) for a, b in zip(second, first, strict=True)) <= 0.2 + 1e-12
     _, third = late.answer(TimingVerdict(timing.LATE, 0.0, 4), 3.006, q, qd, reference, run)
     assert max(abs(a - b) for a, b in zip(third, second, strict=True)) <= 1.0 + 1e-12
-    assert late.rejoining(3.0 + 1.25 - 1e-9) and not late.rejoining(3.0 + 1.25)
+    assert late.rejoining(3.0 + 1.5 - 1e-9) and not late.rejoining(3.0 + 1.5)
     assert law.estimates.theta_hat == before  # frozen through the rejoin
 
 

@@ -67,6 +67,8 @@ class TimingSettings:
     :param stale_age: age above which a state read after missed steps is not answered (s).
     :param stall_gap: gap between two answered stamps that starts a rejoin (s), > dt.
     :param rejoin_time: duration of the blend back to the planned reference (s), > 0.
+    :param rejoin_plan: plan the blend of the arm whose last joint is passive for its free link
+        (:mod:`.rejoin_plan`); False: the plain quintic blend.
     :param torque_rate: torque rate limit during the rejoin (N m/s), > 0.
     :param wall_clock: judge ages against the wall clock when the simulation clock runs at
         wall speed (realtime); False for lockstep, whose states are never late: its speed can
@@ -79,7 +81,8 @@ class TimingSettings:
     late_missed: int = 3
     stale_age: float = 0.02
     stall_gap: float = 0.05
-    rejoin_time: float = 1.25
+    rejoin_time: float = 1.5
+    rejoin_plan: bool = True
     torque_rate: float = 200.0
     wall_clock: bool = True
 
@@ -94,6 +97,8 @@ class TimingSettings:
         if not (math.isfinite(self.stall_gap) and self.stall_gap > 2.0 * self.dt):
             raise ValueError(f'stall_gap must be more than two control periods, '
                              f'{2.0 * self.dt:g} s (got {self.stall_gap})')
+        if not isinstance(self.rejoin_plan, bool):
+            raise ValueError(f'rejoin_plan must be true or false (got {self.rejoin_plan!r})')
         if self.stale_age < self.late_age:
             raise ValueError(f'stale_age ({self.stale_age} s) must not be below late_age '
                              f'({self.late_age} s)')
@@ -303,6 +308,51 @@ class Rejoin:
         return blended
 
 
+class PlannedRejoin(Rejoin):
+    """
+    A :class:`Rejoin` with the shaping terms of a :class:`.rejoin_plan.RejoinPlan` added.
+
+    Per coordinate the offset is the quintic plus ``w(s) = sum_k a_k phi_k(s)``, ``s = (t - t0)
+    / duration``, which is zero with its first two derivatives at both ends: the blend still
+    starts at the present state and ends on the planned reference.
+    """
+
+    def __init__(self, t0: float, duration: float, position: tuple[float, ...],
+                 rate: tuple[float, ...], reference: Reference, plan: Any) -> None:
+        from robust_adaptive_control.control.rejoin_plan import combined_polynomials
+        super().__init__(t0, duration, position, rate, reference)
+        self.plan = plan
+        # one polynomial per coordinate and derivative, coefficients highest power first
+        self._poly = combined_polynomials(plan.coefficients)
+
+    def wrap(self, reference: Reference) -> Reference:
+        """Return the planned blend (the planned reference from ``t0 + duration`` on)."""
+        plain = super().wrap(reference)
+        t0, T, poly = self.t0, self.duration, self._poly
+        inv_t, inv_t2 = 1.0 / T, 1.0 / (T * T)
+
+        def blended(t: float) -> tuple:
+            p, v, a = plain(t)
+            if t >= t0 + T:
+                return p, v, a
+            s = max(0.0, t - t0) * inv_t
+            out_p, out_v, out_a = [], [], []
+            for c, (cw, cd, cdd) in enumerate(poly):
+                w = wd = wdd = 0.0
+                for coef in cw:
+                    w = w * s + coef
+                for coef in cd:
+                    wd = wd * s + coef
+                for coef in cdd:
+                    wdd = wdd * s + coef
+                out_p.append(p[c] + w)
+                out_v.append(v[c] + wd * inv_t)
+                out_a.append(a[c] + wdd * inv_t2)
+            return tuple(out_p), tuple(out_v), tuple(out_a)
+
+        return blended
+
+
 def rate_limited(command: tuple[float, ...], previous: tuple[float, ...],
                  max_step: float) -> tuple[tuple[float, ...], bool]:
     """
@@ -322,7 +372,7 @@ def rate_limited(command: tuple[float, ...], previous: tuple[float, ...],
 
 
 def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, ...],
-                 reference: Reference, duration: float) -> Rejoin | None:
+                 reference: Reference, duration: float, plan: bool = False) -> Rejoin | None:
     """
     Make the present state the start of the tracking again, for any law of this package.
 
@@ -330,7 +380,8 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     the measured angle and rate: their error is zero now and the model itself converges back to
     the reference command, so no blend is needed (None is returned). Arm laws get a
     :class:`Rejoin` from the tip position and velocity of the nominal arm (link lengths are
-    exact, theory 1.4) to the planned reference.
+    exact, theory 1.4) to the planned reference; with ``plan``, the arm whose last joint alone
+    is passive gets a :class:`PlannedRejoin` (:mod:`.rejoin_plan`), shaped for its free link.
 
     :param law: the law in use (``nominal``/``design`` arm, or ``model``).
     :param t: resume time (s).
@@ -338,6 +389,7 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     :param qd: joint rates (rad/s).
     :param reference: the planned reference.
     :param duration: blend duration (s).
+    :param plan: plan the blend for the free link where the arm allows it.
     """
     model = getattr(law, 'model', None)
     if isinstance(model, ReferenceModel):
@@ -347,8 +399,26 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     qa = np.asarray(q, dtype=float)
     p = planar_arm.forward_kinematics(arm, qa)
     v = planar_arm.jacobian(arm, qa) @ np.asarray(qd, dtype=float)
-    return Rejoin(t, duration, (float(p[0]), float(p[1])), (float(v[0]), float(v[1])),
-                  reference)
+    position, rate = (float(p[0]), float(p[1])), (float(v[0]), float(v[1]))
+    if plan:
+        from robust_adaptive_control.control import rejoin_plan
+        if rejoin_plan.plannable(arm):
+            inputs = rejoin_plan.plan_inputs(arm, t, duration, q, qd, position, rate, reference,
+                                             _quintic_decay)
+            return PlannedRejoin(t, duration, position, rate, reference,
+                                 rejoin_plan.plan_rejoin(inputs))
+    return Rejoin(t, duration, position, rate, reference)
+
+
+def _plannable_law(law: object) -> bool:
+    """Whether a rejoin of ``law`` would be planned (:func:`start_rejoin` with ``plan``)."""
+    if isinstance(getattr(law, 'model', None), ReferenceModel):
+        return False
+    arm = getattr(law, 'design', None) or getattr(law, 'nominal', None)
+    if arm is None:
+        return False
+    from robust_adaptive_control.control.rejoin_plan import plannable
+    return plannable(arm)
 
 
 class LatePolicy:
@@ -368,6 +438,9 @@ class LatePolicy:
     def __init__(self, law: object, settings: TimingSettings) -> None:
         self.law = law
         self.settings = settings
+        if settings.rejoin_plan and settings.wall_clock and _plannable_law(law):
+            from robust_adaptive_control.control.rejoin_plan import warm_up
+            warm_up()  # a stall should not wait for the compiler
         self.rejoin: Rejoin | None = None
         self.rejoin_until = -math.inf
         self.sent: tuple[float, ...] | None = None
@@ -388,7 +461,8 @@ class LatePolicy:
         kind = verdict.kind
         s = self.settings
         if kind is RESUME:
-            self.rejoin = start_rejoin(self.law, t, q, qd, reference, s.rejoin_time)
+            self.rejoin = start_rejoin(self.law, t, q, qd, reference, s.rejoin_time,
+                                       plan=s.rejoin_plan)
             self.rejoin_until = t + s.rejoin_time
             self.sent = None
         rejoining = t < self.rejoin_until

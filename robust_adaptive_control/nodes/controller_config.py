@@ -133,9 +133,12 @@ TABLE = [
     ParamSpec('late.stall_gap', 0.05, 'a gap of this much simulation time since the last '
               'answered state is a stall: the answer rejoins the reference from the present '
               'state (s), > 2 dt', range=(1e-6, 3600.0)),
-    ParamSpec('late.rejoin_time', 1.25, 'after a stall: blend from the present state back to '
+    ParamSpec('late.rejoin_time', 1.5, 'after a stall: blend from the present state back to '
               'the planned reference over this long, adaptation frozen and torque rate '
               'limited meanwhile (s)', range=(1e-3, 60.0)),
+    ParamSpec('late.rejoin_plan', True, 'after a stall, shape the blend of the arm whose last '
+              'joint is passive for its free link (a search of about 10 ms once per stall, '
+              'compiled at start); false: the plain quintic blend', read_only=True),
     ParamSpec('late.torque_rate', 200.0, 'torque rate limit while rejoining (N m/s), starting '
               'from zero torque at the resume', range=(1e-3, 1e9)),
     ParamSpec('late.wall_clock', True, 'judge state ages against the wall clock while the '
@@ -287,5 +290,6 @@ def timing_settings(p: Mapping[str, Any]) -> TimingSettings:
     """Build the late-state thresholds of the ``late.*`` parameters (the core validates)."""
     return TimingSettings(dt=p['dt'], late_age=p['late.age'], late_missed=p['late.missed'],
                           stale_age=p['late.stale_age'], stall_gap=p['late.stall_gap'],
-                          rejoin_time=p['late.rejoin_time'], torque_rate=p['late.torque_rate'],
-                          wall_clock=bool(p['late.wall_clock']))
+                          rejoin_time=p['late.rejoin_time'],
+                          rejoin_plan=bool(p['late.rejoin_plan']),
+                          torque_rate=p['late.torque_rate'], wall_clock=bool(p['late.wall_clock']))

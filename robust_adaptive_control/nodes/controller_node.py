@@ -42,6 +42,7 @@ from rclpy.task import Future
 from robust_adaptive_control.control import timing
 from robust_adaptive_control.control.failover import FailoverLaw
 from robust_adaptive_control.control.timing import LatePolicy
+from robust_adaptive_control.control.timing import PlannedRejoin
 from robust_adaptive_control.control.timing import StateTiming
 from robust_adaptive_control.nodes import scheduling
 from robust_adaptive_control.nodes.controller_config import build_setup
@@ -322,6 +323,12 @@ class ControllerNode(Node):
         except ValueError:  # a rejoin starting where the reference does not cover t
             result, command = self._late.answer(verdict, pending.t, pending.q, pending.qd,
                                                 self._clamped, run)
+        if verdict.kind is timing.RESUME and isinstance(self._late.rejoin, PlannedRejoin):
+            plan = self._late.rejoin.plan
+            self.get_logger().info(
+                f'rejoin planned for the free link in {1e3 * plan.seconds:.1f} ms ({plan.evals} '
+                f'evaluations): cost {plan.plain_cost:.3g} for the plain blend, {plan.cost:.3g} '
+                f'planned')
         if self._failover and command is not result.command:
             self.law.note_sent(command)  # the detector compares efforts with what was sent
         tag_command(self._command, pending.key[0] * NS_PER_S + pending.key[1])

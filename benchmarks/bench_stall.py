@@ -16,6 +16,12 @@ figure and how many repeats met all three aims.
 
 ``--load K`` starts K CPU-burning processes (``while True: pass``) at normal priority for the
 whole benchmark, as a user's busy machine would.
+
+``--headless [--phases A:B:STEP]`` runs no demo: the same 2 s stall simulated headless
+(``stall_runs.py``: the brake from the first silent step, the resume as the first state after
+it) at every stall phase from A to B s (default 0.3:4.8:0.1), with the planned rejoin and with
+the plain quintic blend, and counts the phases that meet the three aims (and how long the plans
+took).
 """
 
 from __future__ import annotations
@@ -96,6 +102,47 @@ def spread(values: list[float], digits: int) -> str:
             f'{len(values)} values')
 
 
+def headless(phases: str, stall: float) -> int:
+    """Simulate the stall at every phase, planned and plain; print a row per phase."""
+    from robust_adaptive_control.control import timing
+    from robust_adaptive_control.control.timing import TimingSettings
+    from robust_adaptive_control.stall_runs import DT
+    from robust_adaptive_control.stall_runs import recovery
+    from robust_adaptive_control.stall_runs import stall_run as simulated
+    low, high, step = (float(x) for x in phases.split(':'))
+    starts = [round(low + i * step, 6) for i in range(int(round((high - low) / step)) + 1)]
+    seconds = []
+    original = timing.start_rejoin
+
+    def timed(*args, **kwargs):
+        rejoin = original(*args, **kwargs)
+        if isinstance(rejoin, timing.PlannedRejoin):
+            seconds.append(rejoin.plan.seconds)
+        return rejoin
+
+    timing.start_rejoin = timed
+    met = {True: 0, False: 0}
+    for start in starts:
+        cells = []
+        for plan in (True, False):
+            run, resume = simulated(start, stall, settings=TimingSettings(dt=DT,
+                                                                          rejoin_plan=plan))
+            torque, rate, back = recovery(run, resume)
+            ok = torque <= 15.0 and rate <= 10.0 and back <= 2.0
+            met[plan] += ok
+            cells.append(f'{torque:6.2f} N m {rate:6.2f} rad/s {back:5.2f} s '
+                         f'{"met" if ok else "MISSED"}')
+        print(f'{start:4.1f} s  planned: {cells[0]}   plain: {cells[1]}', flush=True)
+    timing.start_rejoin = original
+    later = seconds[1:] or seconds
+    print(f'\n{stall:g} s stalls at {len(starts)} phases {low:g}-{high:g} s, headless: all three '
+          f'aims met planned {met[True]} of {len(starts)}, plain {met[False]} of {len(starts)}; '
+          f'plans took {1e3 * min(later):.1f}-{1e3 * max(later):.1f} ms, median '
+          f'{1e3 * statistics.median(later):.1f} ms (the first, {1e3 * seconds[0]:.0f} ms, '
+          f'loaded the compiled search)')
+    return 0
+
+
 def main() -> int:
     """Run the stall repeats; print one row per repeat, then medians and spreads."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -106,7 +153,13 @@ def main() -> int:
                         help='seconds of reference (default: %(default)s)')
     parser.add_argument('--load', type=int, default=0, metavar='K',
                         help='CPU burners at normal priority')
+    parser.add_argument('--headless', action='store_true',
+                        help='simulate the stall headless at many phases instead (no demo)')
+    parser.add_argument('--phases', default='0.3:4.8:0.1', metavar='A:B:STEP',
+                        help='stall phases of --headless (s, default: %(default)s)')
     args = parser.parse_args()
+    if args.headless:
+        return headless(args.phases, float(args.stall.split(':')[1]))
     base = reserve_domain_id()  # one id, held for the whole study (runs are sequential)
     load = burners(args.load)
     runs = []

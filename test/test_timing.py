@@ -237,8 +237,9 @@ def test_after_a_2_s_stall_the_arm_rejoins_without_a_torque_burst():
 @pytest.mark.slow
 def test_a_stall_at_any_phase_of_the_circle_is_recovered_within_the_aims():
     # Ten stall phases 0.5 .. 4.1 s: with the planned blend every one meets the three aims
-    # (measured: peak torque 1.1-4.2 N m, rates 0.9-5.8 rad/s, back under 1 cm 1.33-1.40 s;
-    # the limits are the aims themselves, with that margin).
+    # (measured over 46 phases 0.3-4.8 s, benchmarks/bench_stall.py --headless: peak torque at
+    # most 4.6 N m, rates at most 7.1 rad/s, back under 1 cm 1.32-1.41 s; the limits are the
+    # aims themselves, with that margin).
     for start in 0.5 + 0.4 * np.arange(10):
         run, resume = stall_run(float(start))
         peak_tau, peak_qd, back = recovery(run, resume)

@@ -53,12 +53,12 @@ NB = 3  # shaping terms per tip coordinate
 N_COEF = 2 * NB
 STEP = 0.02  # s: time step of the plan's prediction
 TAIL = 0.5  # s planned after the blend
-EVALS = 800  # cost evaluations per plan, at most
+EVALS = 1500  # cost evaluations per plan, at most (most plans converge in 500-1100)
 SIMPLEX = 0.05  # m: initial simplex step of the search (the shaping terms peak at 1 per unit)
 TOLERANCE = 1e-4  # the search stops when the simplex's costs agree this well (and its size)
-W_ACC, W_REG, W_SING, SING_COS = 0.02, 1e-3, 10.0, 0.95
-# 64 s^3 (1 - s)^3 s^k = 64 (s^3 - 3 s^4 + 3 s^5 - s^6) s^k: coefficients of s^0..s^8
-_BASIS = np.zeros((NB, 9))
+W_ACC, W_REG, W_SING, SING_COS = 0.1, 1e-3, 10.0, 0.95
+# 64 s^3 (1 - s)^3 s^k = 64 (s^3 - 3 s^4 + 3 s^5 - s^6) s^k: coefficients of s^0..s^(6 + NB)
+_BASIS = np.zeros((NB, 7 + NB))
 for _k in range(NB):
     _BASIS[_k, 3 + _k:7 + _k] = 64.0 * np.array([1.0, -3.0, 3.0, -1.0])
 _BASIS_D = np.array([np.polynomial.polynomial.polyder(c) for c in _BASIS])
@@ -209,12 +209,14 @@ def plan_cost(a, tip_ref, acc_ref, offset, offset_acc, basis, basis_acc, psi0, r
 
 @njit(cache=True)
 def _search(tip_ref, acc_ref, offset, offset_acc, basis, basis_acc, psi0, rate0, h, gain, l1,
-            l2, l3, elbow, evals, step, tol):
-    """Nelder-Mead from zero; return the best coefficients, their cost and the evaluations."""
+            l2, l3, elbow, x0, evals, step, tol):
+    """Nelder-Mead from ``x0``; return the best coefficients, their cost and the evaluations."""
     m = 2 * basis.shape[0]
     simplex = np.zeros((m + 1, m))
+    for j in range(m + 1):
+        simplex[j] = x0
     for j in range(m):
-        simplex[j + 1, j] = step
+        simplex[j + 1, j] += step
     f = np.empty(m + 1)
     for j in range(m + 1):
         f[j] = plan_cost(simplex[j], tip_ref, acc_ref, offset, offset_acc, basis, basis_acc,
@@ -375,7 +377,7 @@ def plan_rejoin(inputs: PlanInputs, evals: int = EVALS) -> RejoinPlan:
     start = time.perf_counter()
     args = inputs.args()
     plain = float(plan_cost(np.zeros(N_COEF), *args))
-    a, cost, count = _search(*args, evals, SIMPLEX, TOLERANCE)
+    a, cost, count = _search(*args, np.zeros(N_COEF), evals, SIMPLEX, TOLERANCE)
     if not math.isfinite(cost) or cost >= plain:
         a, cost = np.zeros(N_COEF), plain
     return RejoinPlan((tuple(float(x) for x in a[:NB]), tuple(float(x) for x in a[NB:])),
@@ -387,5 +389,5 @@ def warm_up() -> None:
     n = int(round((1.0 + TAIL) / STEP)) + 1
     grid = np.zeros((n, 2))
     basis = np.zeros((NB, n))
-    _search(grid, grid, grid, grid, basis, basis, 1.0, 0.0, STEP, -6.0, 0.5, 0.5, 0.5, 1.0, 20,
-            SIMPLEX, TOLERANCE)
+    _search(grid, grid, grid, grid, basis, basis, 1.0, 0.0, STEP, -6.0, 0.5, 0.5, 0.5, 1.0,
+            np.zeros(N_COEF), 20, SIMPLEX, TOLERANCE)

@@ -19,6 +19,7 @@ LAYERS = (
     ('planning',),               # paths, singularity maps, reference streams
     ('control',),                # the laws and their timing rules
     ('scenarios', 'viewing'),    # the headless closed-loop runs; the live view's scene
+    ('stall_runs',),             # controller stalls simulated headless (over the scenarios)
     ('analysis', 'nodes'),       # metrics, bands, figures / the rclpy nodes
     ('batch',),                  # compiled closed loops over a batch of runs
     ('studies',),                # study files, sweeps, summaries, tuning

@@ -398,9 +398,10 @@ STALL_ARGS = ('--duration', '6', '--stall-controller', '1.5:2.0', '--no-figures'
 STALL_AT, STALL_FOR = 1.5, 2.0
 MAX_TORQUE = 50.0  # N m: the controller's arm.torque_limit (config/controller.yaml)
 RUNAWAY_RATE = 50.0  # rad/s: far above the circle's rates (up to 2 rad/s): a runaway
-# The 2 s aim plus 1 s: where the tip ends up depends on where the free passive link swung
-# while the arm was braked for 2 s, and with it how far the rejoin has to go.
-BACK_WITHIN = 3.0  # s after the resume
+# The stall aims (docs/demo.md): met by the planned rejoin at every phase of a 2 s stall
+# headless (benchmarks/bench_stall.py --headless) and in every DDS run measured, loaded too.
+BACK_WITHIN = 2.0  # s after the resume
+STALL_MAX_TORQUE, STALL_MAX_RATE = 15.0, 10.0  # N m, rad/s
 
 
 @dataclass
@@ -439,7 +440,8 @@ def stall_run(tmp_path_factory) -> StallRun:
 @pytest.mark.slow
 def test_stall_run_completes_and_is_judged_on_its_aims(stall_run):
     run = stall_run
-    assert run.code in (0, 3), f'demo exited with {run.code}:\n{run.stdout}\n{run.stderr}'
+    # PASS: the three stall aims met (the planned rejoin; 3 would be a missed aim).
+    assert run.code == 0, f'demo exited with {run.code}:\n{run.stdout}\n{run.stderr}'
     record = run.record
     assert record['ended'] is True and record['failure'] is None
     verdict = record['verdict']
@@ -486,3 +488,7 @@ def test_stall_run_stalls_once_brakes_and_recovers(stall_run):
     commands = log.command[np.isfinite(log.command).all(axis=1)]
     assert np.abs(commands).max() <= MAX_TORQUE + 1e-9
     assert figures['back_under'] is not None and figures['back_under'] <= BACK_WITHIN, figures
+    assert figures['peak_torque_after'] <= STALL_MAX_TORQUE, figures
+    assert figures['peak_rate_after'] <= STALL_MAX_RATE, figures
+    # The controller planned the rejoin for the free link (docs/controller.md).
+    assert 'rejoin planned for the free link in ' in text

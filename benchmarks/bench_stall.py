@@ -122,24 +122,27 @@ def headless(phases: str, stall: float) -> int:
 
     timing.start_rejoin = timed
     met = {True: 0, False: 0}
-    for start in starts:
-        cells = []
-        for plan in (True, False):
-            run, resume = simulated(start, stall, settings=TimingSettings(dt=DT,
-                                                                          rejoin_plan=plan))
-            torque, rate, back = recovery(run, resume)
-            ok = torque <= 15.0 and rate <= 10.0 and back <= 2.0
-            met[plan] += ok
-            cells.append(f'{torque:6.2f} N m {rate:6.2f} rad/s {back:5.2f} s '
-                         f'{"met" if ok else "MISSED"}')
-        print(f'{start:4.1f} s  planned: {cells[0]}   plain: {cells[1]}', flush=True)
-    timing.start_rejoin = original
-    later = seconds[1:] or seconds
+    try:
+        for start in starts:
+            cells = []
+            for plan in (True, False):
+                settings = TimingSettings(dt=DT, rejoin_plan=plan)
+                run, resume = simulated(start, stall, settings=settings)
+                torque, rate, back = recovery(run, resume)
+                ok = torque <= 15.0 and rate <= 10.0 and back <= 2.0
+                met[plan] += ok
+                cells.append(f'{torque:6.2f} N m {rate:6.2f} rad/s {back:5.2f} s '
+                             f'{"met" if ok else "MISSED"}')
+            print(f'{start:4.1f} s  planned: {cells[0]}   plain: {cells[1]}', flush=True)
+    finally:
+        timing.start_rejoin = original
     print(f'\n{stall:g} s stalls at {len(starts)} phases {low:g}-{high:g} s, headless: all three '
-          f'aims met planned {met[True]} of {len(starts)}, plain {met[False]} of {len(starts)}; '
-          f'plans took {1e3 * min(later):.1f}-{1e3 * max(later):.1f} ms, median '
-          f'{1e3 * statistics.median(later):.1f} ms (the first, {1e3 * seconds[0]:.0f} ms, '
-          f'loaded the compiled search)')
+          f'aims met planned {met[True]} of {len(starts)}, plain {met[False]} of {len(starts)}',
+          end='')
+    if seconds:
+        print(f'; plans took {1e3 * min(seconds):.1f}-{1e3 * max(seconds):.1f} ms, median '
+              f'{1e3 * statistics.median(seconds):.1f} ms', end='')
+    print()
     return 0
 
 

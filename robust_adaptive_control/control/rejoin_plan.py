@@ -25,13 +25,16 @@ and ends on the plan. The six coefficients minimise the joint rates that the pla
 and the free link's predicted motion need (inverse kinematics of the point ``p - l3 e(psi)`` for
 the actuated joints, the elbow kept), over the blend and ``TAIL`` s after it:
 
-    cost = mean(|q'|^8)^(1/8) + 0.02 mean(|q_a''|^4)^(1/4) + 0.001 |a|^2
+    cost = mean(|q'|^8)^(1/8) + 0.1 mean(|q_a''|^4)^(1/4) + 0.001 |a|^2
            + 10 max(0, max |cos q2| - 0.95)
 
 (a smooth maximum of the joint rates, of the actuated joints' accelerations, a small
-regularisation, a penalty near the elbow's stretched and folded singularities), by Nelder-Mead
-from ``a = 0`` (the plain blend) with at most ``EVALS`` evaluations; the plan is never worse than
-the plain blend by its own measure. The plan uses the controller's nominal arm and the buffered
+regularisation, a penalty near the elbow's stretched and folded singularities and beyond them,
+where the point is out of reach and ``cos q2`` of the law of cosines leaves [-1, 1]), by
+Nelder-Mead from ``a = 0`` (the plain blend) with about ``EVALS`` evaluations (the last step of
+the search may add up to 2 * NB + 1); the plan is never worse than the plain blend by its own
+measure. Blends longer than ``MAX_DURATION`` are not planned (the search's time grows with the
+grid). The plan uses the controller's nominal arm and the buffered
 reference, continued at constant velocity past the buffered span.
 
 The cost and the search are compiled with numba (a few milliseconds per plan, once per stall);
@@ -53,7 +56,8 @@ NB = 3  # shaping terms per tip coordinate
 N_COEF = 2 * NB
 STEP = 0.02  # s: time step of the plan's prediction
 TAIL = 0.5  # s planned after the blend
-EVALS = 1500  # cost evaluations per plan, at most (most plans converge in 500-1100)
+EVALS = 1500  # cost evaluations per plan (most plans converge in 500-1100)
+MAX_DURATION = 3.0  # s: longer blends are left plain (the grid, and the search's time, grow)
 SIMPLEX = 0.05  # m: initial simplex step of the search (the shaping terms peak at 1 per unit)
 TOLERANCE = 1e-4  # the search stops when the simplex's costs agree this well (and its size)
 W_ACC, W_REG, W_SING, SING_COS = 0.1, 1e-3, 10.0, 0.95
@@ -182,8 +186,8 @@ def plan_cost(a, tip_ref, acc_ref, offset, offset_acc, basis, basis_acc, psi0, r
         jx = px - l3 * cp
         jy = py - l3 * sp
         c2 = (jx * jx + jy * jy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+        cos_max = max(cos_max, abs(c2))  # above 1: out of reach, penalised by how far
         c2 = min(1.0, max(-1.0, c2))
-        cos_max = max(cos_max, abs(c2))
         q2 = elbow * math.acos(c2)
         s2 = elbow * math.sqrt(1.0 - c2 * c2)  # sin q2
         q1 = math.atan2(jy, jx) - math.atan2(l2 * s2, l1 + l2 * c2)
@@ -285,7 +289,8 @@ def plan_cost_reference(a: np.ndarray, inputs: PlanInputs) -> float:
         rate += STEP * inputs.gain * (np.cos(angle) * acc[i, 1] - np.sin(angle) * acc[i, 0])
         angle += STEP * rate
     j = tip - l3 * np.stack([np.cos(psi), np.sin(psi)], axis=1)
-    c2 = np.clip(((j ** 2).sum(axis=1) - l1 * l1 - l2 * l2) / (2.0 * l1 * l2), -1.0, 1.0)
+    raw = ((j ** 2).sum(axis=1) - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    c2 = np.clip(raw, -1.0, 1.0)
     q2 = inputs.elbow * np.arccos(c2)
     q1 = np.arctan2(j[:, 1], j[:, 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
     q = np.stack([q1, q2, psi - q1 - q2], axis=1)
@@ -294,7 +299,7 @@ def plan_cost_reference(a: np.ndarray, inputs: PlanInputs) -> float:
     rates = diff / STEP
     accs = np.diff(rates[:, :2], axis=0) / STEP
     return float(np.mean(rates ** 8) ** 0.125 + W_ACC * np.mean(accs ** 4) ** 0.25
-                 + W_REG * np.sum(a ** 2) + W_SING * max(0.0, np.abs(c2).max() - SING_COS))
+                 + W_REG * np.sum(a ** 2) + W_SING * max(0.0, np.abs(raw).max() - SING_COS))
 
 
 @dataclass(frozen=True)
@@ -389,5 +394,6 @@ def warm_up() -> None:
     n = int(round((1.0 + TAIL) / STEP)) + 1
     grid = np.zeros((n, 2))
     basis = np.zeros((NB, n))
-    _search(grid, grid, grid, grid, basis, basis, 1.0, 0.0, STEP, -6.0, 0.5, 0.5, 0.5, 1.0,
-            np.zeros(N_COEF), 20, SIMPLEX, TOLERANCE)
+    args = (grid, grid, grid, grid, basis, basis, 1.0, 0.0, STEP, -6.0, 0.5, 0.5, 0.5, 1.0)
+    plan_cost(np.zeros(N_COEF), *args)  # both entry points: plan_rejoin calls each
+    _search(*args, np.zeros(N_COEF), 20, SIMPLEX, TOLERANCE)

@@ -281,6 +281,7 @@ class Rejoin:
         self.scalar = not isinstance(p, tuple)
         p, v = ((p,), (v,)) if self.scalar else (p, v)
         self.t0, self.duration = float(t0), float(duration)
+        self.plan_error: str | None = None  # why a plan was wanted and not made (start_rejoin)
         self.d0 = tuple(a - b for a, b in zip(position, p, strict=True))
         self.v0 = tuple(a - b for a, b in zip(rate, v, strict=True))
         self.end = self.t0 + self.duration
@@ -381,7 +382,9 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     the reference command, so no blend is needed (None is returned). Arm laws get a
     :class:`Rejoin` from the tip position and velocity of the nominal arm (link lengths are
     exact, theory 1.4) to the planned reference; with ``plan``, the arm whose last joint alone
-    is passive gets a :class:`PlannedRejoin` (:mod:`.rejoin_plan`), shaped for its free link.
+    is passive (:func:`planning_arm`) gets a :class:`PlannedRejoin` (:mod:`.rejoin_plan`),
+    shaped for its free link. A plan that cannot be made (it raises, or its cost is not
+    finite) leaves the plain blend, with the reason in its ``plan_error``.
 
     :param law: the law in use (``nominal``/``design`` arm, or ``model``).
     :param t: resume time (s).
@@ -390,6 +393,8 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     :param reference: the planned reference.
     :param duration: blend duration (s).
     :param plan: plan the blend for the free link where the arm allows it.
+    :raises ValueError: the reference does not cover ``t`` (the caller retries with a held
+        reference).
     """
     model = getattr(law, 'model', None)
     if isinstance(model, ReferenceModel):
@@ -400,25 +405,47 @@ def start_rejoin(law: object, t: float, q: tuple[float, ...], qd: tuple[float, .
     p = planar_arm.forward_kinematics(arm, qa)
     v = planar_arm.jacobian(arm, qa) @ np.asarray(qd, dtype=float)
     position, rate = (float(p[0]), float(p[1])), (float(v[0]), float(v[1]))
-    if plan:
+    error = None
+    if plan and planning_arm(law) is not None:
+        reference(t)  # not covered: ValueError, for the caller (not a failed plan)
         from robust_adaptive_control.control import rejoin_plan
-        if rejoin_plan.plannable(arm):
-            inputs = rejoin_plan.plan_inputs(arm, t, duration, q, qd, position, rate, reference,
-                                             _quintic_decay)
-            return PlannedRejoin(t, duration, position, rate, reference,
-                                 rejoin_plan.plan_rejoin(inputs))
-    return Rejoin(t, duration, position, rate, reference)
+        if duration > rejoin_plan.MAX_DURATION:
+            error = (f'a blend of {duration:g} s is longer than the plan covers '
+                     f'({rejoin_plan.MAX_DURATION:g} s)')
+        else:
+            try:
+                inputs = rejoin_plan.plan_inputs(arm, t, duration, q, qd, position, rate,
+                                                 reference, _quintic_decay)
+                planned = rejoin_plan.plan_rejoin(inputs)
+            except Exception as exc:  # noqa: BLE001 - any failure leaves the plain blend
+                error = f'the plan failed ({type(exc).__name__}: {exc})'
+            else:
+                if math.isfinite(planned.cost):
+                    return PlannedRejoin(t, duration, position, rate, reference, planned)
+                error = f'the plan has no finite cost ({planned.cost})'
+    rejoin = Rejoin(t, duration, position, rate, reference)
+    rejoin.plan_error = error
+    return rejoin
 
 
-def _plannable_law(law: object) -> bool:
-    """Whether a rejoin of ``law`` would be planned (:func:`start_rejoin` with ``plan``)."""
-    if isinstance(getattr(law, 'model', None), ReferenceModel):
-        return False
+def planning_arm(law: object) -> Any:
+    """
+    Return the arm a rejoin of ``law`` is planned for, or None when it is not planned.
+
+    Planned: an arm law whose present split is the 3-link arm with the last joint alone passive.
+    Not planned: joint laws (their reference model is re-seated), a fail-over law after a
+    failure (another split) or while it brakes.
+    """
+    if isinstance(getattr(law, 'model', None), ReferenceModel) or getattr(law, 'braking', False):
+        return None
     arm = getattr(law, 'design', None) or getattr(law, 'nominal', None)
     if arm is None:
-        return False
+        return None
+    passive = getattr(law, 'passive', None)  # the fail-over law's present split
+    if passive is not None and tuple(passive) != tuple(arm.passive):
+        return None
     from robust_adaptive_control.control.rejoin_plan import plannable
-    return plannable(arm)
+    return arm if plannable(arm) else None
 
 
 class LatePolicy:
@@ -437,14 +464,34 @@ class LatePolicy:
 
     def __init__(self, law: object, settings: TimingSettings) -> None:
         self.law = law
+        self.plan_ready = False
+        self.plan_error: str | None = None
         self.settings = settings
-        if settings.rejoin_plan and settings.wall_clock and _plannable_law(law):
-            from robust_adaptive_control.control.rejoin_plan import warm_up
-            warm_up()  # a stall should not wait for the compiler
         self.rejoin: Rejoin | None = None
         self.rejoin_until = -math.inf
         self.sent: tuple[float, ...] | None = None
         self.rate_limited = 0
+
+    @property
+    def settings(self) -> TimingSettings:
+        """The thresholds and rejoin settings (new ones may warm up the plan)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: TimingSettings) -> None:
+        self._settings = settings
+        # A realtime arm controller that plans: compile the plan's kernels (or load them from
+        # numba's cache) now, so that a stall does not wait for them. A lockstep run never
+        # stalls; a failure here leaves the plain blend (plan_error says why).
+        if (settings.rejoin_plan and settings.wall_clock and not self.plan_ready
+                and self.plan_error is None and planning_arm(self.law) is not None):
+            try:
+                from robust_adaptive_control.control.rejoin_plan import warm_up
+                warm_up()
+            except Exception as exc:  # noqa: BLE001 - numba missing or failing: plain blends
+                self.plan_error = f'the rejoin plan is off ({type(exc).__name__}: {exc})'
+            else:
+                self.plan_ready = True
 
     def rejoining(self, t: float) -> bool:
         """Return True while the rejoin started at the last stall lasts at ``t``."""
@@ -462,7 +509,7 @@ class LatePolicy:
         s = self.settings
         if kind is RESUME:
             self.rejoin = start_rejoin(self.law, t, q, qd, reference, s.rejoin_time,
-                                       plan=s.rejoin_plan)
+                                       plan=s.rejoin_plan and self.plan_ready)
             self.rejoin_until = t + s.rejoin_time
             self.sent = None
         rejoining = t < self.rejoin_until

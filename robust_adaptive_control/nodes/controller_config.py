@@ -137,8 +137,9 @@ TABLE = [
               'the planned reference over this long, adaptation frozen and torque rate '
               'limited meanwhile (s)', range=(1e-3, 60.0)),
     ParamSpec('late.rejoin_plan', True, 'after a stall, shape the blend of the arm whose last '
-              'joint is passive for its free link (a search of about 10 ms once per stall, '
-              'compiled at start); false: the plain quintic blend', read_only=True),
+              'joint is passive for its free link (a search of 4-15 ms once per stall, '
+              'compiled or loaded from the cache when a realtime controller of such an arm '
+              'starts); false: the plain quintic blend', read_only=True),
     ParamSpec('late.torque_rate', 200.0, 'torque rate limit while rejoining (N m/s), starting '
               'from zero torque at the resume', range=(1e-3, 1e9)),
     ParamSpec('late.wall_clock', True, 'judge state ages against the wall clock while the '

@@ -142,6 +142,9 @@ class ControllerNode(Node):
         self._totals = dict.fromkeys(TOTAL_KEYS, 0)
         self._timing = StateTiming(self.params.config.timing)
         self._late = LatePolicy(self.law, self.params.config.timing)
+        if self._late.plan_error:
+            self.get_logger().warning(f'{self._late.plan_error}: after a stall the blend back to '
+                                      f'the reference is the plain one')
         self._last_t = float('-inf')
         self._answered: tuple[int, int] | None = None
         self._pending: _Pending | None = None
@@ -323,12 +326,6 @@ class ControllerNode(Node):
         except ValueError:  # a rejoin starting where the reference does not cover t
             result, command = self._late.answer(verdict, pending.t, pending.q, pending.qd,
                                                 self._clamped, run)
-        if verdict.kind is timing.RESUME and isinstance(self._late.rejoin, PlannedRejoin):
-            plan = self._late.rejoin.plan
-            self.get_logger().info(
-                f'rejoin planned for the free link in {1e3 * plan.seconds:.1f} ms ({plan.evals} '
-                f'evaluations): cost {plan.plain_cost:.3g} for the plain blend, {plan.cost:.3g} '
-                f'planned')
         if self._failover and command is not result.command:
             self.law.note_sent(command)  # the detector compares efforts with what was sent
         tag_command(self._command, pending.key[0] * NS_PER_S + pending.key[1])
@@ -339,6 +336,8 @@ class ControllerNode(Node):
         self._state_pub.publish(state)
         self._answered = pending.key
         self._pending = None
+        if verdict.kind is timing.RESUME:
+            self._log_plan(self._late.rejoin)  # after the answer: it is late enough already
         counters = self._counters
         counters.steps += 1
         if result.saturated:
@@ -402,6 +401,16 @@ class ControllerNode(Node):
             f'= {pending.t:.3f} s: rejoining the reference from the present state over '
             f'{settings.rejoin_time:g} s, adaptation frozen and torque rate limited to '
             f'{settings.torque_rate:g} N m/s meanwhile')
+
+    def _log_plan(self, rejoin: Any) -> None:
+        if isinstance(rejoin, PlannedRejoin):
+            plan = rejoin.plan
+            self.get_logger().info(
+                f'rejoin planned for the free link in {1e3 * plan.seconds:.1f} ms ({plan.evals} '
+                f'evaluations): cost {plan.plain_cost:.3g} for the plain blend, {plan.cost:.3g} '
+                f'planned')
+        elif rejoin is not None and rejoin.plan_error:
+            self.get_logger().warning(f'rejoin with the plain blend: {rejoin.plan_error}')
 
     def _on_switches(self, switches: Sequence[Any]) -> None:
         for switch in switches:
